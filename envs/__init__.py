@@ -1,0 +1,1 @@
+"""Environment front-ends (``jaeger_marl.envs``): PettingZoo, TorchRL and Gymnasium views."""

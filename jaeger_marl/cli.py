@@ -1,0 +1,71 @@
+"""The ``jaeger-marl`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .robots import get_robot
+    from .sim import BatchSim, Randomization
+
+    robot = get_robot(args.robot)
+    randomization = Randomization() if args.randomize else Randomization.off()
+    sim = BatchSim(robot, args.worlds, nthread=args.threads, randomization=randomization,
+                   terrain=args.terrain, seed=args.seed)
+    steps = int(round(args.seconds / sim.policy_dt))
+    rng = np.random.default_rng(args.seed)
+    print(f"{sim}: {robot.num_dof} DoF (upper {len(robot.upper)}, lower {len(robot.lower)}), "
+          f"{steps} policy steps of {sim.policy_dt * 1e3:.0f} ms, random PD targets "
+          f"(default pose + {robot.action_scale} x U(-1, 1)), randomisation "
+          f"{'on' if args.randomize else 'off'}", flush=True)
+    falls = 0
+    start = time.perf_counter()
+    for _ in range(steps):
+        actions = rng.uniform(-1.0, 1.0, size=(sim.num_worlds, robot.num_dof))
+        sim.step(robot.default_pose + robot.action_scale * actions)
+        fallen = np.flatnonzero(sim.base_pos[:, 2] < 0.5 * robot.base_height)
+        falls += fallen.size
+        if fallen.size:
+            sim.reset(fallen)
+    elapsed = time.perf_counter() - start
+    frames = steps * sim.num_worlds
+    print(f"simulated {frames} world-steps ({frames * sim.nsub} physics steps, "
+          f"{frames * sim.policy_dt:.0f} s of robot time) in {elapsed:.2f} s: "
+          f"{frames / elapsed:,.0f} policy steps/s, {frames * sim.policy_dt / elapsed:,.0f}x real time; "
+          f"{falls} falls reset")
+    sim.close()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="jaeger-marl", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser("simulate", help="batched rollout of a robot with random PD targets")
+    sim.add_argument("--robot", default="h1", choices=("h1", "h1_2"))
+    sim.add_argument("--worlds", type=int, default=64)
+    sim.add_argument("--threads", type=int, default=2)
+    sim.add_argument("--seconds", type=float, default=10.0, help="robot time per world")
+    sim.add_argument("--terrain", default="flat", choices=("flat", "rough"))
+    sim.add_argument("--randomize", action="store_true", help="paper's domain randomisation")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.set_defaults(func=_simulate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"jaeger-marl: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,147 @@
+"""Load any humanoid MJCF as a two-agent :class:`Robot`.
+
+The user's file gives the kinematics and mass; we strip meshes (no assets needed), replace its
+actuators with position servos on every hinge joint, filter collisions to robot-vs-ground, and add
+the same IMU/foot sensors as the built-in robots. The caller says which joints each agent drives.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import mujoco
+import numpy as np
+
+from .builder import ROBOT_CONAFFINITY, ROBOT_CONTYPE, add_standard_sensors
+from .robot import Robot
+
+
+def load_mjcf_without_meshes(path: str | Path) -> mujoco.MjSpec:
+    """Parse an MJCF file with every mesh asset and mesh geom removed (mesh files not needed)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"MJCF file not found: {path}")
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise ValueError(f"{path}: not valid XML: {exc}") from exc
+    if root.tag != "mujoco":
+        raise ValueError(f"{path}: root element is <{root.tag}>, expected <mujoco>")
+    for parent in root.iter():
+        for child in list(parent):
+            if child.tag == "mesh" or (child.tag == "geom" and (
+                    child.get("type") == "mesh" or child.get("mesh") is not None)):
+                parent.remove(child)
+    for default in root.iter("default"):
+        for geom in default.findall("geom"):
+            if geom.get("type") == "mesh":
+                del geom.attrib["type"]
+    return mujoco.MjSpec.from_string(ET.tostring(root, encoding="unicode"))
+
+
+def _free_body(spec: mujoco.MjSpec) -> mujoco.MjsBody:
+    for body in spec.bodies:
+        if any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in body.joints):
+            return body
+    raise ValueError("the MJCF has no free joint: a floating-base humanoid is required")
+
+
+def from_mjcf(
+    path: str | Path,
+    *,
+    upper: Sequence[str],
+    lower: Sequence[str],
+    feet: tuple[str, str],
+    kp: Mapping[str, float] | float = 100.0,
+    kd: Mapping[str, float] | float = 2.0,
+    default_pose: Mapping[str, float] | None = None,
+    base_height: float | None = None,
+    decimation: int = 4,
+    action_scale: float = 0.25,
+    sole_offset=(0.0, 0.0, 0.0),
+    velocity_limit: Mapping[str, float] | float = 20.0,
+    name: str | None = None,
+) -> Robot:
+    """A :class:`Robot` from a user's MJCF plus the upper/lower joint-group mapping.
+
+    Gains, defaults and limits may be a single value or a per-joint mapping. Torque limits are
+    taken from the file's motor ``ctrlrange`` (gear 1) or the joint's ``actuatorfrcrange``.
+    """
+    path = Path(path)
+    probe = load_mjcf_without_meshes(path)
+    base = _free_body(probe)
+    model = probe.compile()
+    hinge = [model.joint(i) for i in range(model.njnt)
+             if model.jnt_type[i] == mujoco.mjtJoint.mjJNT_HINGE]
+    joint_names = tuple(j.name for j in hinge)
+    for foot in feet:
+        if foot not in [model.body(i).name for i in range(model.nbody)]:
+            raise ValueError(f"{path}: foot body {foot!r} not found")
+
+    def per_joint(value, what) -> np.ndarray:
+        if isinstance(value, Mapping):
+            missing = sorted(set(joint_names) - set(value))
+            if missing:
+                raise ValueError(f"{what}: no value for joints {missing}")
+            return np.array([float(value[n]) for n in joint_names])
+        return np.full(len(joint_names), float(value))
+
+    torque = np.zeros(len(joint_names))
+    for k, jname in enumerate(joint_names):
+        jid = model.joint(jname).id
+        limit = 0.0
+        for a in range(model.nu):
+            if model.actuator_trnid[a, 0] == jid and model.actuator_ctrllimited[a]:
+                limit = float(np.max(np.abs(model.actuator_ctrlrange[a])) * abs(model.actuator_gear[a, 0]))
+        if limit == 0.0 and model.jnt_actfrclimited[jid]:
+            limit = float(np.max(np.abs(model.jnt_actfrcrange[jid])))
+        if limit == 0.0:
+            raise ValueError(f"{path}: joint {jname!r} has no torque limit (motor ctrlrange or actuatorfrcrange)")
+        torque[k] = limit
+    kp_arr, kd_arr = per_joint(kp, "kp"), per_joint(kd, "kd")
+    defaults = per_joint(default_pose or {n: 0.0 for n in joint_names}, "default_pose")
+    height = float(model.body(base.name).pos[2]) if base_height is None else float(base_height)
+    base_name = base.name
+
+    def build() -> mujoco.MjSpec:
+        spec = load_mjcf_without_meshes(path)
+        for act in list(spec.actuators):
+            spec.delete(act)
+        for element in list(spec.sensors) + list(spec.sites):
+            spec.delete(element)  # their sensors are replaced by ours, which need these site names
+        for geom in spec.geoms:
+            geom.contype, geom.conaffinity = ROBOT_CONTYPE, ROBOT_CONAFFINITY
+        for light in list(spec.lights):
+            spec.delete(light)
+        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        spec.body(base_name).pos = [0.0, 0.0, height]
+        for k, jname in enumerate(joint_names):
+            act = spec.add_actuator(name=jname, target=jname)
+            act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+            act.set_to_position(kp=kp_arr[k], kv=kd_arr[k])
+            act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+            act.forcerange = [-torque[k], torque[k]]
+            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        add_standard_sensors(spec, base_name, feet, (0.0, 0.0, 0.0), sole_offset)
+        return spec
+
+    return Robot(
+        name=name or model.names[: model.names.find(b"\0")].decode() or path.stem,
+        spec_factory=build,
+        joint_names=joint_names,
+        upper=tuple(upper),
+        lower=tuple(lower),
+        default_pose=defaults,
+        kp=kp_arr,
+        kd=kd_arr,
+        torque_limit=torque,
+        velocity_limit=per_joint(velocity_limit, "velocity_limit"),
+        base_name=base_name,
+        feet=tuple(feet),
+        base_height=height,
+        decimation=decimation,
+        action_scale=action_scale,
+        sources={"model": str(path)},
+    )

@@ -1,0 +1,270 @@
+"""``BatchSim``: N MuJoCo worlds of one robot, stepped at policy rate.
+
+Each :meth:`BatchSim.step` makes one ``mujoco.rollout`` call over all worlds for ``decimation``
+substeps on a persistent thread pool, so no Python runs per physics substep. PD control runs inside
+MuJoCo (position servos); the control delay is realised by choosing, for each substep, which of the
+recently issued targets is in effect. Results are read into preallocated ``[N, ...]`` arrays.
+
+A world whose physics diverges (non-finite state, runaway velocity, or MuJoCo's own bad-qacc
+auto-reset) is flagged in :attr:`diverged` and reset; the other worlds carry on.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Optional, Sequence
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+
+from ..robots.robot import Robot
+from .randomization import ModelRandomizer, Randomization
+from .scene import build_scene
+
+# A joint or base speed above this (rad/s or m/s) is not a humanoid any more: treat as divergence.
+MAX_SPEED = 1.0e3
+CONTACT_THRESHOLD = 1.0  # N of vertical force for a foot to count as in contact
+
+
+class BatchSim:
+    """N worlds of ``robot``; ``step(targets)`` advances all of them by one policy step.
+
+    Arrays exposed (views, updated in place every step): ``base_pos`` [N,3], ``base_quat`` [N,4]
+    (w, x, y, z), ``base_lin_vel`` [N,3] and ``base_ang_vel`` [N,3] in the base (IMU) frame,
+    ``base_lin_vel_world`` [N,3], ``joint_pos`` / ``joint_vel`` / ``joint_acc`` / ``torque`` [N,dof],
+    ``foot_pos`` / ``foot_vel`` / ``foot_force`` [N,2,3] (left, right; force on the foot, world frame),
+    ``foot_contact`` [N,2], ``diverged`` [N] (worlds reset during the last step), ``targets`` [N,dof].
+    """
+
+    def __init__(self, robot: Robot, num_worlds: int = 1, *, nthread: int = 1,
+                 randomization: Optional[Randomization] = None, terrain: str = "flat",
+                 seed: Optional[int] = None):
+        if not isinstance(num_worlds, (int, np.integer)) or num_worlds < 1:
+            raise ValueError(f"num_worlds must be a positive integer, got {num_worlds!r}")
+        if not isinstance(nthread, (int, np.integer)) or nthread < 1:
+            raise ValueError(f"nthread must be a positive integer, got {nthread!r}")
+        self.robot = robot
+        self.num_worlds = n = int(num_worlds)
+        self.nthread = int(nthread)
+        self.randomization = randomization or Randomization.off()
+        self.terrain = terrain
+        self.rng = np.random.default_rng(seed)
+        self.model = build_scene(robot, terrain, seed=int(self.rng.integers(2**31)))
+        self.nsub = robot.decimation
+        self.dt = self.model.opt.timestep
+        self.policy_dt = self.dt * self.nsub
+
+        m = self.model
+        self._check_layout()
+        self._randomizer = ModelRandomizer(m, m.body(robot.base_name).id, self.randomization)
+        self.models = [copy.copy(m) for _ in range(n)] if self._randomizer.touches_model else [m] * n
+        self._pool = mujoco.rollout.Rollout(nthread=0 if self.nthread == 1 else self.nthread)
+        self._datas = [mujoco.MjData(m) for _ in range(max(1, self.nthread))]
+        self._scratch = mujoco.MjData(m)
+
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.nstate = mujoco.mj_stateSize(m, spec)
+        self._state = np.zeros((n, self.nstate))
+        self._traj_state = np.zeros((n, self.nsub, self.nstate))
+        self._traj_sens = np.zeros((n, self.nsub, m.nsensordata))
+        self._control = np.zeros((n, self.nsub, m.nu))
+
+        # Control delay: a ring of the last `depth` issued targets; per world and substep, which one.
+        max_delay = self.randomization.control_delay[1] if self.randomization.control_delay else 0.0
+        self._depth = int(np.ceil(max_delay / self.policy_dt)) + 1
+        self._history = np.zeros((self._depth * n, m.nu))
+        self._head = 0
+        self.delay_substeps = np.zeros(n, dtype=np.int64)
+        self._lag = np.zeros((n, self.nsub), dtype=np.int64)  # how many policy steps back
+        self._rows = np.zeros((n, self.nsub), dtype=np.int64)
+        self._world = np.arange(n)
+
+        self._push_every = (int(round(self.randomization.push_interval / self.policy_dt))
+                            if self.randomization.push_interval else 0)
+        self.episode_steps = np.zeros(n, dtype=np.int64)
+
+        self._bind_views()
+        self.joint_acc = np.zeros((n, robot.num_dof))
+        self._prev_joint_vel = np.zeros((n, robot.num_dof))
+        self.foot_force = np.zeros((n, 2, 3))
+        self.foot_contact = np.zeros((n, 2), dtype=bool)
+        self.diverged = np.zeros(n, dtype=bool)
+        self.targets = np.zeros((n, robot.num_dof))
+        self.friction = np.zeros(n)
+        self.mass_scale = np.ones((n, m.nbody - 1))
+        self.base_com_offset = np.zeros((n, 3))
+        self.kp_scale = np.ones((n, m.nu))
+        self.kd_scale = np.ones((n, m.nu))
+        self.reset()
+
+    # ---------------------------------------------------------------------------------- layout
+    def _check_layout(self) -> None:
+        m, r = self.model, self.robot
+        if m.njnt < 1 or m.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
+            raise ValueError("the robot's first joint must be its free base joint")
+        adr = [m.jnt_qposadr[m.joint(name).id] for name in r.joint_names]
+        if adr != list(range(7, 7 + r.num_dof)) or m.nu != r.num_dof:
+            raise ValueError("robot joints must follow the base in qpos, one actuator each, in order")
+        act_joint = [m.joint(int(m.actuator_trnid[a, 0])).name for a in range(m.nu)]
+        if tuple(act_joint) != r.joint_names:
+            raise ValueError("actuator order must equal the robot's joint order")
+
+    def _sensor(self, name: str) -> slice:
+        sid = self.model.sensor(name).id
+        adr, dim = self.model.sensor_adr[sid], self.model.sensor_dim[sid]
+        return slice(adr, adr + dim)
+
+    def _bind_views(self) -> None:
+        m, nq = self.model, self.model.nq
+        q0, v0 = 1, 1 + nq  # FULLPHYSICS = [time, qpos, qvel, act, ...]
+        s = self._state
+        self.time = s[:, 0]
+        self.qpos, self.qvel = s[:, q0:q0 + nq], s[:, v0:v0 + m.nv]
+        self.base_pos, self.base_quat = self.qpos[:, 0:3], self.qpos[:, 3:7]
+        self.joint_pos = self.qpos[:, 7:]
+        self.base_lin_vel_world = self.qvel[:, 0:3]
+        self.joint_vel = self.qvel[:, 6:]
+        sens = self._traj_sens[:, -1]  # the last substep's sensors
+        self.base_ang_vel = sens[:, self._sensor("imu_gyro")]
+        self.base_lin_vel = sens[:, self._sensor("imu_velocimeter")]
+        self.imu_quat = sens[:, self._sensor("imu_quat")]
+        feet = ("left", "right")
+        self._foot_pos_slices = [self._sensor(f"{f}_sole_pos") for f in feet]
+        self._foot_vel_slices = [self._sensor(f"{f}_sole_vel") for f in feet]
+        self._force_slices = [self._sensor(f"{f}_foot_force") for f in feet]
+        self.foot_pos = np.zeros((self.num_worlds, 2, 3))
+        self.foot_vel = np.zeros((self.num_worlds, 2, 3))
+        torque = [self._sensor(f"{a}_torque") for a in self.robot.joint_names]
+        self._torque_slice = slice(torque[0].start, torque[-1].stop)
+        self.torque = sens[:, self._torque_slice]
+
+    def _read_feet(self) -> None:
+        sens = self._traj_sens[:, -1]
+        for k in range(2):
+            self.foot_pos[:, k] = sens[:, self._foot_pos_slices[k]]
+            self.foot_vel[:, k] = sens[:, self._foot_vel_slices[k]]
+            np.negative(sens[:, self._force_slices[k]], out=self.foot_force[:, k])
+        np.greater(self.foot_force[:, :, 2], CONTACT_THRESHOLD, out=self.foot_contact)
+
+    # ----------------------------------------------------------------------------------- reset
+    def default_qpos(self) -> np.ndarray:
+        """The standing pose: base at standing height, upright, joints at the default pose."""
+        q = np.zeros(self.model.nq)
+        q[2] = self.robot.base_height
+        q[3] = 1.0
+        q[7:] = self.robot.default_pose
+        return q
+
+    def reset(self, worlds: Optional[Sequence[int] | np.ndarray] = None, *,
+              qpos: Optional[np.ndarray] = None, qvel: Optional[np.ndarray] = None) -> np.ndarray:
+        """Reset the given worlds (all by default); resample their randomisation.
+
+        ``qpos``/``qvel`` optionally give the start state per reset world ([k, nq] / [k, nv]).
+        Returns the indices of the worlds that were reset.
+        """
+        ids = self._world if worlds is None else np.asarray(worlds, dtype=np.int64).reshape(-1)
+        if ids.size and (ids.min() < 0 or ids.max() >= self.num_worlds):
+            raise ValueError(f"worlds: indices must be in [0, {self.num_worlds}), got {ids.tolist()}")
+        k, m = len(ids), self.model
+        q = np.broadcast_to(self.default_qpos(), (k, m.nq)) if qpos is None else self._checked(
+            qpos, (k, m.nq), "qpos")
+        v = np.zeros((k, m.nv)) if qvel is None else self._checked(qvel, (k, m.nv), "qvel")
+        rnd = self.randomization
+        for j, w in enumerate(ids):
+            if self._randomizer.touches_model:
+                drawn = self._randomizer.apply(self.models[w], self.rng)
+                self.friction[w] = drawn["friction"]
+                self.mass_scale[w] = drawn["mass_scale"]
+                self.base_com_offset[w] = drawn["base_com_offset"]
+                self.kp_scale[w], self.kd_scale[w] = drawn["kp_scale"], drawn["kd_scale"]
+            else:
+                self.friction[w] = m.geom_friction[:, 0].max()
+            delay = self.rng.uniform(*rnd.control_delay) if rnd.control_delay else 0.0
+            self.delay_substeps[w] = int(round(delay / self.dt))
+            self._write_state(w, q[j], v[j])
+        sub = np.arange(self.nsub)
+        # Substep j applies the newest target issued at least `delay` before it.
+        lag = -((sub[None, :] - self.delay_substeps[ids, None]) // self.nsub)
+        self._lag[ids] = np.clip(lag, 0, self._depth - 1)
+        targets = np.broadcast_to(q[:, 7:], (k, m.nu))
+        for lag in range(self._depth):
+            self._history[((self._head - lag) % self._depth) * self.num_worlds + ids] = targets
+        self.targets[ids] = targets
+        self.episode_steps[ids] = 0
+        self._prev_joint_vel[ids] = self.joint_vel[ids]
+        self.joint_acc[ids] = 0.0
+        self._read_feet()
+        return ids
+
+    def _write_state(self, w: int, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Set one world's state and compute its sensors at that state (mj_forward)."""
+        d, m = self._scratch, self.models[w]
+        mujoco.mj_resetData(m, d)
+        d.qpos[:], d.qvel[:] = qpos, qvel
+        mujoco.mj_forward(m, d)
+        mujoco.mj_getState(m, d, self._state[w], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        self._traj_sens[w, -1] = d.sensordata
+
+    @staticmethod
+    def _checked(value, shape, name: str) -> np.ndarray:
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != shape:
+            raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+        if not np.isfinite(arr).all():
+            raise ValueError(f"{name}: contains NaN or inf")
+        return arr
+
+    # ------------------------------------------------------------------------------------ step
+    def step(self, targets: np.ndarray) -> None:
+        """Advance every world by one policy step towards joint position ``targets`` [N, dof] (rad)."""
+        n, nu = self.num_worlds, self.model.nu
+        targets = self._checked(targets, (n, nu), "targets")
+        self._head = (self._head + 1) % self._depth
+        self._history[self._head * n:(self._head + 1) * n] = targets
+        self.targets[:] = targets
+        np.subtract(self._head, self._lag, out=self._rows)
+        np.remainder(self._rows, self._depth, out=self._rows)
+        self._rows *= n
+        self._rows += self._world[:, None]
+        np.take(self._history, self._rows, axis=0, out=self._control)
+        self._apply_pushes()
+
+        expected_time = self.time + self.policy_dt
+        self._pool.rollout(self.models, self._datas, self._state, self._control,
+                           skip_checks=True, nstep=self.nsub, state=self._traj_state,
+                           sensordata=self._traj_sens)
+        self._state[:] = self._traj_state[:, -1]
+        self.episode_steps += 1
+
+        np.subtract(self.joint_vel, self._prev_joint_vel, out=self.joint_acc)
+        self.joint_acc /= self.policy_dt
+        self._prev_joint_vel[:] = self.joint_vel
+        self._read_feet()
+
+        finite = np.isfinite(self._state).all(axis=1) & np.isfinite(self._traj_sens[:, -1]).all(axis=1)
+        with np.errstate(invalid="ignore"):
+            runaway = np.abs(self.qvel).max(axis=1) > MAX_SPEED
+            auto_reset = np.abs(self.time - expected_time) > 0.5 * self.dt  # MuJoCo reset on bad qacc
+        np.logical_or(~finite, runaway | auto_reset, out=self.diverged)
+        if self.diverged.any():
+            self.reset(np.flatnonzero(self.diverged))
+
+    def _apply_pushes(self) -> None:
+        if not self._push_every:
+            return
+        due = np.flatnonzero((self.episode_steps > 0) & (self.episode_steps % self._push_every == 0))
+        if due.size:
+            angle = self.rng.uniform(0.0, 2 * np.pi, size=due.size)
+            self.qvel[due, 0] += self.randomization.push_velocity * np.cos(angle)
+            self.qvel[due, 1] += self.randomization.push_velocity * np.sin(angle)
+
+    def close(self) -> None:
+        """Stop the thread pool (also happens when the object is collected)."""
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    def __repr__(self) -> str:
+        return (f"BatchSim({self.robot.name!r}, num_worlds={self.num_worlds}, nthread={self.nthread}, "
+                f"dt={self.dt}x{self.nsub}, terrain={self.terrain!r})")

@@ -1,0 +1,103 @@
+"""Per-world domain randomisation, the paper's table (appendix, "Domain Randomizations").
+
+Every term is a range (or ``None`` to switch it off) and is sampled per world, per reset, from the
+simulator's seeded generator. Model-level terms are written into that world's own ``MjModel``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Optional
+
+import mujoco
+import numpy as np
+
+Range = Optional[tuple[float, float]]
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Ranges of the randomised quantities; ``None`` disables a term.
+
+    friction: sliding friction of every geom of the world (MuJoCo takes the max of a pair, so this
+      is the effective foot-ground friction). base_com_offset: added to each axis of the base CoM, m.
+    link_mass_scale: per-link factor on mass and inertia. kp_scale / kd_scale: per-joint factors on
+    the servo gains. control_delay: seconds between a target being issued and applied.
+    push_interval / push_velocity: every ``push_interval`` s the base gets a horizontal velocity
+    kick of ``push_velocity`` m/s in a random direction.
+    """
+
+    friction: Range = (0.2, 1.1)
+    base_com_offset: Range = (-0.1, 0.0)
+    link_mass_scale: Range = (0.7, 1.3)
+    kp_scale: Range = (0.75, 1.25)
+    kd_scale: Range = (0.75, 1.25)
+    control_delay: Range = (0.020, 0.060)
+    push_interval: Optional[float] = 5.0
+    push_velocity: float = 1.0
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, tuple):
+                lo, hi = value
+                if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+                    raise ValueError(f"randomization.{f.name}: invalid range {value}")
+        if self.control_delay is not None and self.control_delay[0] < 0:
+            raise ValueError(f"randomization.control_delay must be >= 0, got {self.control_delay}")
+        if self.push_interval is not None and self.push_interval <= 0:
+            raise ValueError(f"randomization.push_interval must be > 0, got {self.push_interval}")
+
+    @classmethod
+    def off(cls) -> "Randomization":
+        """No randomisation at all: the nominal robot."""
+        return cls(friction=None, base_com_offset=None, link_mass_scale=None, kp_scale=None,
+                   kd_scale=None, control_delay=None, push_interval=None)
+
+
+class ModelRandomizer:
+    """Writes sampled dynamics into per-world models, always starting from the nominal values."""
+
+    def __init__(self, nominal: mujoco.MjModel, base_body: int, config: Randomization):
+        self.config = config
+        self.base_body = base_body
+        self._friction = nominal.geom_friction[:, 0].copy()
+        self._mass = nominal.body_mass.copy()
+        self._inertia = nominal.body_inertia.copy()
+        self._ipos = nominal.body_ipos.copy()
+        self._gain = nominal.actuator_gainprm[:, 0].copy()
+        self._bias = nominal.actuator_biasprm[:, :3].copy()
+        self.params = {}  # last sampled values per world, for privileged observations and logging
+
+    @property
+    def touches_model(self) -> bool:
+        c = self.config
+        return any(r is not None for r in (c.friction, c.base_com_offset, c.link_mass_scale,
+                                           c.kp_scale, c.kd_scale))
+
+    def apply(self, model: mujoco.MjModel, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """Sample one world's dynamics into ``model``; returns what was drawn (nominal = 1 / 0)."""
+        c = self.config
+        nbody, nu = model.nbody, model.nu
+        friction = rng.uniform(*c.friction) if c.friction else None
+        mass_scale = rng.uniform(*c.link_mass_scale, size=nbody) if c.link_mass_scale else np.ones(nbody)
+        mass_scale[0] = 1.0  # the world body
+        com = rng.uniform(*c.base_com_offset, size=3) if c.base_com_offset else np.zeros(3)
+        kp = rng.uniform(*c.kp_scale, size=nu) if c.kp_scale else np.ones(nu)
+        kd = rng.uniform(*c.kd_scale, size=nu) if c.kd_scale else np.ones(nu)
+
+        model.geom_friction[:, 0] = self._friction if friction is None else friction
+        model.body_mass[:] = self._mass * mass_scale
+        model.body_inertia[:] = self._inertia * mass_scale[:, None]
+        model.body_ipos[:] = self._ipos
+        model.body_ipos[self.base_body] += com
+        model.actuator_gainprm[:, 0] = self._gain * kp
+        model.actuator_biasprm[:, 1] = self._bias[:, 1] * kp
+        model.actuator_biasprm[:, 2] = self._bias[:, 2] * kd
+        return {
+            "friction": np.float64(self._friction.max() if friction is None else friction),
+            "mass_scale": mass_scale[1:],
+            "base_com_offset": com,
+            "kp_scale": kp,
+            "kd_scale": kd,
+        }
