@@ -1,6 +1,14 @@
 """jaeger_marl: the JAEGER dual-level humanoid whole-body controller as a two-agent problem.
 
 Importing the package is cheap and needs only the core dependencies; subpackages load lazily.
+``jaeger_marl.parallel_env(robot="h1", mode="root", ...)`` makes the PettingZoo env.
 """
 
 __version__ = "0.1.0"
+
+
+def parallel_env(*args, **kwargs):
+    """Shortcut for :func:`jaeger_marl.envs.humanoid_wbc_v0.parallel_env`."""
+    from .envs import humanoid_wbc_v0
+
+    return humanoid_wbc_v0.parallel_env(*args, **kwargs)

@@ -1,0 +1,71 @@
+"""Gymnasium single-agent view: one action vector for the whole body (both agents' joints).
+
+For single-agent baselines (rsl_rl PPO, a whole-body transformer). The action is in the robot's
+joint order; the observation is the ``lower`` agent's history window (the longest one), and
+``info["state"]`` carries the critic state for asymmetric actor-critic.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Optional
+
+import gymnasium
+import numpy as np
+
+from jaeger_marl.task import TaskConfig, WbcTask
+
+
+class HumanoidWbcGymEnv(gymnasium.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(self, robot: str = "h1", mode: str = "root", render_mode: Optional[str] = None,
+                 **config: Any):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        self.task = WbcTask(robot, 1, TaskConfig.from_kwargs(mode=mode, **config))
+        self.render_mode = render_mode
+        t = self.task
+        self.observation_space = gymnasium.spaces.Box(
+            -np.inf, np.inf, (t.config.lower_history * t.obs_dim,), np.float32)
+        self.action_space = gymnasium.spaces.Box(t.action_low, t.action_high, dtype=np.float32)
+        self.joint_names = t.robot.joint_names
+        self._renderer = None
+
+    def _info(self) -> dict:
+        t = self.task
+        info = {f"reward/{name}": float(v[0]) for name, v in t.reward_terms.items()}
+        info["state"] = t.state[0].copy()
+        return info
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.task.seed(seed)
+        self.task.reset()
+        return self.task.lower_obs[0].copy(), self._info()
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action: expected shape {self.action_space.shape}, got {action.shape}")
+        if not np.isfinite(action).all():
+            raise ValueError("action: contains NaN or inf")
+        t = self.task
+        t.step(action[None])
+        return (t.lower_obs[0].copy(), float(t.reward[0]), bool(t.terminated[0]),
+                bool(t.truncated[0]), self._info())
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            from jaeger_marl.sim.render import WorldRenderer
+
+            self._renderer = WorldRenderer(self.task.sim)
+        return self._renderer.render(0)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self.task.close()

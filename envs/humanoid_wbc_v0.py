@@ -1,0 +1,148 @@
+"""``humanoid_wbc_v0``: the humanoid as a two-agent PettingZoo ``ParallelEnv`` (one world).
+
+Agents ``upper`` (torso + arms) and ``lower`` (legs) share the per-step observation, the reward and
+the episode end. ``lower`` observes a 15-step history, ``upper`` a 3-step one (flattened, oldest
+first). ``state()`` is the centralised-critic input. Actions are in [-1, 1] per joint (out-of-range
+values are clipped); PD target = default pose + action_scale * action.
+
+>>> from jaeger_marl.envs import humanoid_wbc_v0
+>>> env = humanoid_wbc_v0.parallel_env(robot="h1", mode="root")
+>>> obs, infos = env.reset(seed=0)
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Optional
+
+import gymnasium
+import numpy as np
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from jaeger_marl.task import TaskConfig, WbcTask
+
+AGENTS = ("upper", "lower")
+
+
+class HumanoidWbcParallelEnv(ParallelEnv):
+    metadata = {"render_modes": ["human", "rgb_array"], "name": "humanoid_wbc_v0",
+                "is_parallelizable": True, "render_fps": 50}
+
+    def __init__(self, robot: str = "h1", mode: str = "root", render_mode: Optional[str] = None,
+                 **config: Any):
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                             f"got {render_mode!r}")
+        self.task = WbcTask(robot, 1, TaskConfig.from_kwargs(mode=mode, **config))
+        self.render_mode = render_mode
+        self.possible_agents = list(AGENTS)
+        self.agents: list[str] = []
+        r = self.task.robot
+        self.joint_names = r.joint_names
+        self.groups = {"upper": r.upper_idx, "lower": r.lower_idx}
+        self.default_pose = r.default_pose
+        history = {"upper": self.task.config.upper_history, "lower": self.task.config.lower_history}
+        d = self.task.obs_dim
+        self.observation_spaces = {
+            a: gymnasium.spaces.Box(-np.inf, np.inf, (history[a] * d,), np.float32) for a in AGENTS}
+        self.action_spaces = {
+            a: gymnasium.spaces.Box(self.task.action_low[self.groups[a]],
+                                    self.task.action_high[self.groups[a]], dtype=np.float32)
+            for a in AGENTS}
+        self.state_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.state_dim,), np.float32)
+        self._actions = np.zeros((1, r.num_dof))
+        self._view = None  # a WorldRenderer or WorldViewer, made on first render()
+
+    # The same space object on every call (PettingZoo's API test checks identity).
+    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> gymnasium.spaces.Box:
+        return self.action_spaces[agent]
+
+    @property
+    def model(self):
+        """The world's ``mujoco.MjModel`` (with this episode's randomised dynamics)."""
+        return self.task.sim.models[0]
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        return {"upper": self.task.upper_obs[0].copy(), "lower": self.task.lower_obs[0].copy()}
+
+    def _info(self) -> dict[str, float]:
+        t = self.task
+        info = {f"reward/{name}": float(v[0]) for name, v in t.reward_terms.items()}
+        info.update(diverged=float(t.sim.diverged[0]), episode_step=float(t.steps[0]))
+        return info
+
+    def reset(self, seed: Optional[int] = None, options: Optional[dict] = None):
+        if seed is not None:
+            self.task.seed(seed)
+        self.task.reset()
+        for values in self.task.reward_terms.values():
+            values[:] = 0.0
+        self.task.sim.diverged[:] = False
+        self.agents = list(AGENTS)
+        info = self._info()
+        return self._observations(), {a: dict(info) for a in self.agents}
+
+    def step(self, actions: dict[str, Any]):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        for agent in AGENTS:
+            if agent not in actions:
+                raise ValueError(f"actions: missing action for agent {agent!r}")
+            action = np.asarray(actions[agent], dtype=np.float64)
+            expected = self.action_spaces[agent].shape
+            if action.shape != expected:
+                raise ValueError(f"actions[{agent!r}]: expected shape {expected}, got {action.shape}")
+            if not np.isfinite(action).all():
+                raise ValueError(f"actions[{agent!r}]: contains NaN or inf")
+            self._actions[0, self.groups[agent]] = action
+        t = self.task
+        t.step(self._actions)
+        reward, term, trunc = float(t.reward[0]), bool(t.terminated[0]), bool(t.truncated[0])
+        obs, info = self._observations(), self._info()
+        agents = self.agents
+        if term or trunc:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return (obs, {a: reward for a in agents}, {a: term for a in agents},
+                {a: trunc for a in agents}, {a: dict(info) for a in agents})
+
+    def state(self) -> np.ndarray:
+        return self.task.state[0].copy()
+
+    def render(self):
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        from jaeger_marl.sim.render import WorldRenderer, WorldViewer
+
+        if self._view is None:
+            self._view = (WorldRenderer if self.render_mode == "rgb_array" else WorldViewer)(self.task.sim)
+        if self.render_mode == "rgb_array":
+            return self._view.render(0)
+        self._view.show(0)
+        return None
+
+    def close(self) -> None:
+        if self._view is not None:
+            self._view.close()
+            self._view = None
+        self.task.close()
+
+
+def parallel_env(robot: str = "h1", mode: str = "root", render_mode: Optional[str] = None,
+                 **config: Any) -> HumanoidWbcParallelEnv:
+    """The two-agent ParallelEnv. ``config`` keys are :class:`jaeger_marl.task.TaskConfig` fields."""
+    return HumanoidWbcParallelEnv(robot=robot, mode=mode, render_mode=render_mode, **config)
+
+
+def raw_env(robot: str = "h1", mode: str = "root", render_mode: Optional[str] = None, **config: Any):
+    """The AEC version (PettingZoo's ``parallel_to_aec`` over :func:`parallel_env`)."""
+    return parallel_to_aec(parallel_env(robot, mode, render_mode, **config))
+
+
+env = raw_env

@@ -1,0 +1,62 @@
+"""Looking at one world of a :class:`BatchSim`: offscreen frames (headless with ``MUJOCO_GL=egl``)
+or the interactive viewer."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+
+class WorldView:
+    """A private ``MjData`` that mirrors one world's state, for rendering or viewing."""
+
+    def __init__(self, sim):
+        self.sim = sim
+        self.data = mujoco.MjData(sim.model)
+
+    def sync(self, world: int = 0) -> mujoco.MjData:
+        """Copy ``world``'s state into :attr:`data` and compute its kinematics."""
+        mujoco.mj_setState(self.sim.models[world], self.data, self.sim.physics_state[world],
+                           mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        mujoco.mj_forward(self.sim.models[world], self.data)
+        return self.data
+
+
+class WorldRenderer(WorldView):
+    """RGB frames of one world, from a camera that follows the robot's base."""
+
+    def __init__(self, sim, width: int = 640, height: int = 480, distance: float = 3.0):
+        super().__init__(sim)
+        self._renderer = mujoco.Renderer(sim.model, height=height, width=width)
+        self.camera = mujoco.MjvCamera()
+        self.camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+        self.camera.trackbodyid = sim.model.body(sim.robot.base_name).id
+        self.camera.distance, self.camera.elevation, self.camera.azimuth = distance, -15.0, 135.0
+
+    def render(self, world: int = 0) -> np.ndarray:
+        """[height, width, 3] uint8 image of ``world`` now."""
+        self._renderer.update_scene(self.sync(world), camera=self.camera)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        self._renderer.close()
+
+
+class WorldViewer(WorldView):
+    """MuJoCo's passive viewer window on one world; needs a display."""
+
+    def __init__(self, sim):
+        super().__init__(sim)
+        import mujoco.viewer
+
+        try:
+            self._viewer = mujoco.viewer.launch_passive(sim.model, self.data)
+        except Exception as exc:  # no display, no GL: say so plainly
+            raise RuntimeError(f"render_mode='human' needs a display: {exc}") from exc
+
+    def show(self, world: int = 0) -> None:
+        self.sync(world)
+        self._viewer.sync()
+
+    def close(self) -> None:
+        self._viewer.close()

@@ -1,0 +1,97 @@
+"""Task configuration: one dataclass whose defaults are the paper's values (appendix tables)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Mapping, Optional
+
+from ..sim.randomization import Randomization
+
+MODES = ("root", "pose")
+
+
+@dataclass
+class TaskConfig:
+    """Everything the task core needs besides the robot. Unknown keys are rejected by name."""
+
+    mode: str = "root"
+    episode_length_s: float = 20.0
+    lower_history: int = 15  # steps of per-step observation the lower agent sees
+    upper_history: int = 3
+    # Root-mode commands (paper: training and evaluation ranges), resampled every interval.
+    lin_vel_x: tuple[float, float] = (-0.5, 1.0)
+    lin_vel_y: tuple[float, float] = (-0.5, 0.5)
+    yaw_rate: tuple[float, float] = (-0.5, 0.5)
+    command_resample_s: float = 10.0
+    standing_probability: float = 0.1  # fraction of resampled commands that are "stand still"
+    # Gait clock (root mode): period and swing target as unitree_rl_gym's H1 (0.8 s, 0.08 m).
+    gait_period: float = 0.8
+    stance_fraction: float = 0.55
+    swing_height: float = 0.08
+    # References and curriculum knobs.
+    amplitude_scale: float = 1.0  # reference = default + scale * (clip - default)
+    hold_upper_default: bool = False  # stage 1: upper body held at the default pose
+    motion_library: Optional[str] = None  # path to a MotionLibrary .npz; None = procedural clips
+    procedural_clips: int = 32
+    # Observation scales (unitree_rl_gym): angular velocity, joint velocity, velocity commands.
+    ang_vel_scale: float = 0.25
+    dof_pos_scale: float = 1.0
+    dof_vel_scale: float = 0.05
+    lin_vel_scale: float = 2.0
+    # Terminations.
+    max_roll_pitch: float = 0.8  # rad
+    min_base_height: float = 0.5  # pelvis above the lower sole, as a fraction of standing height
+    # Reward shaping parameters (legged_gym conventions).
+    soft_limit: float = 0.95  # fraction of joint / velocity / torque limits that counts as "at limit"
+    air_time_target: float = 0.25
+    max_contact_force: float = 1.5  # multiple of robot weight before the contact-force penalty acts
+    reward_weights: dict[str, float] = field(default_factory=dict)  # overrides by term name
+    # Simulation.
+    randomization: Any = "paper"  # "paper", "off", a Randomization, or a dict of overrides
+    terrain: str = "flat"
+    nthread: int = 1
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        for name in ("lower_history", "upper_history"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("lin_vel_x", "lin_vel_y", "yaw_rate"):
+            lo, hi = getattr(self, name)
+            if lo > hi:
+                raise ValueError(f"{name}: range low > high: {(lo, hi)}")
+        if self.episode_length_s <= 0:
+            raise ValueError(f"episode_length_s must be > 0, got {self.episode_length_s}")
+        if not 0.0 <= self.amplitude_scale <= 2.0:
+            raise ValueError(f"amplitude_scale must be in [0, 2], got {self.amplitude_scale}")
+        self.randomization = resolve_randomization(self.randomization)
+
+    @classmethod
+    def from_kwargs(cls, **kwargs) -> "TaskConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(kwargs) - known)
+        if unknown:
+            raise TypeError(f"unknown task option(s) {unknown}; valid options: {sorted(known)}")
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["randomization"] = asdict(self.randomization)
+        return out
+
+
+def resolve_randomization(value) -> Randomization:
+    if isinstance(value, Randomization):
+        return value
+    if value in (None, "off", False):
+        return Randomization.off()
+    if value in ("paper", True):
+        return Randomization()
+    if isinstance(value, Mapping):
+        known = {f.name for f in fields(Randomization)}
+        unknown = sorted(set(value) - known)
+        if unknown:
+            raise TypeError(f"unknown randomization option(s) {unknown}; valid: {sorted(known)}")
+        return Randomization(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+    raise ValueError(f"randomization must be 'paper', 'off', a Randomization or a dict, got {value!r}")

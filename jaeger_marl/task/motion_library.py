@@ -1,0 +1,186 @@
+"""Robot-space reference motion: clips of joint angles and root trajectory, sampled by the task.
+
+On-disk format (one ``.npz`` per library; all clips concatenated along time)::
+
+    robot        str                 robot name the clips were made for ("h1", "h1_2", ...)
+    joint_names  (ndof,) str         joint order of dof_pos (must equal the robot's)
+    clip_names   (K,) str
+    clip_lengths (K,) int            frames per clip; sum = T
+    fps          (K,) float          frames per second of each clip (50 for our own clips)
+    dof_pos      (T, ndof) float     joint angles, rad
+    root_pos     (T, 3) float        pelvis position, world frame, m
+    root_quat    (T, 4) float        pelvis orientation, (w, x, y, z)
+
+Derived per frame at load: root linear velocity in the heading (yaw) frame, yaw rate, roll, pitch.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..math import quat_to_rpy
+
+REQUIRED = ("robot", "joint_names", "clip_names", "clip_lengths", "fps", "dof_pos", "root_pos", "root_quat")
+
+
+@dataclass(frozen=True)
+class Clip:
+    """One clip; arrays indexed by frame."""
+
+    name: str
+    fps: float
+    dof_pos: np.ndarray  # (T, ndof)
+    root_pos: np.ndarray  # (T, 3)
+    root_quat: np.ndarray  # (T, 4) wxyz
+
+    def __post_init__(self):
+        t = self.dof_pos.shape[0]
+        for field, arr, width in (("dof_pos", self.dof_pos, None), ("root_pos", self.root_pos, 3),
+                                  ("root_quat", self.root_quat, 4)):
+            if arr.ndim != 2 or arr.shape[0] != t or (width and arr.shape[1] != width):
+                raise ValueError(f"clip {self.name!r}: {field} has shape {arr.shape}, expected ({t}, "
+                                 f"{width or 'ndof'})")
+            if not np.isfinite(arr).all():
+                raise ValueError(f"clip {self.name!r}: {field} contains NaN or inf")
+        if t < 2:
+            raise ValueError(f"clip {self.name!r}: needs at least 2 frames, has {t}")
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"clip {self.name!r}: fps must be positive, got {self.fps}")
+        norms = np.linalg.norm(self.root_quat, axis=1)
+        if np.abs(norms - 1.0).max() > 1e-3:
+            raise ValueError(f"clip {self.name!r}: root_quat rows are not unit quaternions")
+
+    @property
+    def duration(self) -> float:
+        return (self.dof_pos.shape[0] - 1) / self.fps
+
+
+class MotionLibrary:
+    """Clips for one robot, flattened into frame arrays for vectorised lookup over worlds."""
+
+    def __init__(self, robot: str, joint_names: Sequence[str], clips: Sequence[Clip]):
+        if not clips:
+            raise ValueError("a motion library needs at least one clip")
+        ndof = len(joint_names)
+        for clip in clips:
+            if clip.dof_pos.shape[1] != ndof:
+                raise ValueError(f"clip {clip.name!r}: dof_pos has {clip.dof_pos.shape[1]} columns, "
+                                 f"the robot has {ndof} joints")
+        self.robot = robot
+        self.joint_names = tuple(joint_names)
+        self.clips = tuple(clips)
+        self.names = tuple(c.name for c in clips)
+        lengths = np.array([c.dof_pos.shape[0] for c in clips])
+        self.start = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        self.length = lengths
+        self.fps = np.array([c.fps for c in clips], dtype=np.float64)
+        self.duration = (lengths - 1) / self.fps
+        self.dof_pos = np.concatenate([c.dof_pos for c in clips])
+        self.root_pos = np.concatenate([c.root_pos for c in clips])
+        self.root_quat = np.concatenate([c.root_quat for c in clips])
+        self._derive_root_motion()
+
+    def _derive_root_motion(self) -> None:
+        """Heading-frame root velocity, yaw rate, roll and pitch per frame (finite differences)."""
+        rpy = quat_to_rpy(self.root_quat)
+        self.roll, self.pitch, yaw = rpy[:, 0], rpy[:, 1], rpy[:, 2]
+        self.lin_vel_heading = np.zeros((len(self.dof_pos), 2))
+        self.yaw_rate = np.zeros(len(self.dof_pos))
+        for start, n, fps in zip(self.start, self.length, self.fps):
+            sl = slice(start, start + n)
+            vel = np.gradient(self.root_pos[sl, :2], axis=0) * fps
+            c, s = np.cos(yaw[sl]), np.sin(yaw[sl])
+            self.lin_vel_heading[sl, 0] = c * vel[:, 0] + s * vel[:, 1]
+            self.lin_vel_heading[sl, 1] = -s * vel[:, 0] + c * vel[:, 1]
+            self.yaw_rate[sl] = np.gradient(np.unwrap(yaw[sl])) * fps
+
+    def __len__(self) -> int:
+        return len(self.clips)
+
+    # ------------------------------------------------------------------------- lookup
+    def frame_index(self, clip: np.ndarray, time: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Global frame indices (i0, i1) and blend weight for each (clip, time) pair; time is clamped."""
+        f = np.clip(time * self.fps[clip], 0.0, self.length[clip] - 1.0)
+        i0 = np.floor(f).astype(np.int64)
+        i1 = np.minimum(i0 + 1, self.length[clip] - 1)
+        return self.start[clip] + i0, self.start[clip] + i1, f - i0
+
+    def sample(self, arr: np.ndarray, clip: np.ndarray, time: np.ndarray) -> np.ndarray:
+        """Linear interpolation of a per-frame array at (clip, time) for each world."""
+        i0, i1, w = self.frame_index(clip, time)
+        w = w.reshape(-1, *([1] * (arr.ndim - 1)))
+        return arr[i0] * (1.0 - w) + arr[i1] * w
+
+    # --------------------------------------------------------------------------- files
+    def save(self, path: str | Path) -> None:
+        """Write atomically (temp file + rename), so an interrupted save never leaves a broken file."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, robot=np.array(self.robot), joint_names=np.array(self.joint_names),
+                         clip_names=np.array(self.names), clip_lengths=self.length, fps=self.fps,
+                         dof_pos=self.dof_pos, root_pos=self.root_pos, root_quat=self.root_quat)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    @classmethod
+    def load(cls, path: str | Path) -> "MotionLibrary":
+        """Read a library file, checking every field; errors name the file and the field."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"motion library not found: {path}")
+        try:
+            data = np.load(path, allow_pickle=False)
+        except Exception as exc:  # zipfile/pickle errors: not an npz at all
+            raise ValueError(f"{path}: not a readable .npz motion library ({exc})") from exc
+        with data:
+            missing = [k for k in REQUIRED if k not in data.files]
+            if missing:
+                raise ValueError(f"{path}: missing field(s) {missing}; expected {list(REQUIRED)}")
+            fields = {k: data[k] for k in REQUIRED}
+        lengths = fields["clip_lengths"].astype(np.int64).reshape(-1)
+        names = [str(n) for n in fields["clip_names"].reshape(-1)]
+        fps = np.broadcast_to(fields["fps"].astype(np.float64).reshape(-1), lengths.shape)
+        if len(names) != len(lengths):
+            raise ValueError(f"{path}: clip_names has {len(names)} entries, clip_lengths {len(lengths)}")
+        total = int(lengths.sum())
+        for key in ("dof_pos", "root_pos", "root_quat"):
+            if fields[key].ndim != 2 or fields[key].shape[0] != total:
+                raise ValueError(f"{path}: {key} has shape {fields[key].shape}, expected ({total}, ...) "
+                                 f"from clip_lengths")
+        bounds = np.concatenate([[0], np.cumsum(lengths)])
+        try:
+            clips = [Clip(names[k], float(fps[k]),
+                          *(fields[key][bounds[k]:bounds[k + 1]].astype(np.float64)
+                            for key in ("dof_pos", "root_pos", "root_quat")))
+                     for k in range(len(lengths))]
+            return cls(str(fields["robot"]), [str(n) for n in fields["joint_names"]], clips)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from exc
+
+    def check_robot(self, robot_name: str, joint_names: Sequence[str]) -> None:
+        """Raise if this library was made for a different robot or joint order."""
+        if tuple(joint_names) != self.joint_names:
+            raise ValueError(f"motion library is for robot {self.robot!r} with joints "
+                             f"{list(self.joint_names)[:3]}..., not {robot_name!r}")
+
+    def split(self, holdout_fraction: float, seed: int = 0) -> tuple["MotionLibrary", "MotionLibrary"]:
+        """(train, evaluation) libraries with a seeded, disjoint split of the clips."""
+        if len(self) < 2:
+            raise ValueError("need at least 2 clips to hold some out")
+        order = np.random.default_rng(seed).permutation(len(self))
+        n_eval = min(len(self) - 1, max(1, int(round(holdout_fraction * len(self)))))
+        pick = lambda idx: MotionLibrary(self.robot, self.joint_names, [self.clips[i] for i in sorted(idx)])
+        return pick(order[n_eval:]), pick(order[:n_eval])
+
