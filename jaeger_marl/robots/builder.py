@@ -132,9 +132,6 @@ def add_foot_contact_sensors(spec: mujoco.MjSpec, feet, ground: str) -> None:
 def from_table(table: RobotTable) -> Robot:
     joints = table.joints
     names = tuple(j.name for j in joints)
-    unknown = sorted(set(table.upper + table.lower) - set(names))
-    if unknown:
-        raise ValueError(f"robot {table.name!r}: group joints not in the model: {unknown}")
     return Robot(
         name=table.name,
         spec_factory=lambda: build_spec(table),

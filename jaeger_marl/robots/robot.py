@@ -43,6 +43,9 @@ class Robot:
                 raise ValueError(f"robot {self.name!r}: {attr} has shape {value.shape}, expected ({n},)")
             value.setflags(write=False)
             object.__setattr__(self, attr, value)
+        unknown = sorted((set(self.upper) | set(self.lower)) - set(self.joint_names))
+        if unknown:  # a typo in a group would otherwise only surface at the first upper_idx use
+            raise ValueError(f"robot {self.name!r}: group joints not in the model: {unknown}")
         overlap = set(self.upper) & set(self.lower)
         if overlap:
             raise ValueError(f"robot {self.name!r}: joints in both groups: {sorted(overlap)}")

@@ -259,6 +259,13 @@ class BatchSim:
             self.qvel[due, 0] += self.randomization.push_velocity * np.cos(angle)
             self.qvel[due, 1] += self.randomization.push_velocity * np.sin(angle)
 
+    @property
+    def physics_state(self) -> np.ndarray:
+        """[N, nstate] full physics state (mjSTATE_FULLPHYSICS) of every world, read-only view."""
+        view = self._state.view()
+        view.setflags(write=False)
+        return view
+
     def close(self) -> None:
         """Stop the thread pool (also happens when the object is collected)."""
         if self._pool is not None:
