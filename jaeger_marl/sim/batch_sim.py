@@ -163,6 +163,9 @@ class BatchSim:
         ``qpos``/``qvel`` optionally give the start state per reset world ([k, nq] / [k, nv]).
         Returns the indices of the worlds that were reset.
         """
+        if worlds is not None and np.asarray(worlds).dtype == bool:
+            # Cast to int, a mask such as [F, F, T] would silently reset worlds 0, 0, 1, not 2.
+            raise ValueError("worlds: give indices (e.g. np.flatnonzero(mask)), not a boolean mask")
         ids = self._world if worlds is None else np.asarray(worlds, dtype=np.int64).reshape(-1)
         if ids.size and (ids.min() < 0 or ids.max() >= self.num_worlds):
             raise ValueError(f"worlds: indices must be in [0, {self.num_worlds}), got {ids.tolist()}")

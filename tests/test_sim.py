@@ -1,0 +1,471 @@
+"""BatchSim: array layout, physics sanity, randomisation, control delay, pushes, resets, faults."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+
+from jaeger_marl.robots import get_robot
+from jaeger_marl.sim import BatchSim, Randomization
+
+OFF = Randomization.off()
+DEFAULT = Randomization()
+MODEL_TERMS = ("friction", "base_com_offset", "link_mass_scale", "kp_scale", "kd_scale")
+
+# Everything a caller can read after a step; resets and faults must leave the others alone.
+WORLD_ARRAYS = ("time", "qpos", "qvel", "base_pos", "base_quat", "base_lin_vel", "base_ang_vel",
+                "base_lin_vel_world", "joint_pos", "joint_vel", "joint_acc", "torque", "foot_pos",
+                "foot_vel", "foot_force", "foot_contact", "targets", "episode_steps")
+
+
+def only(**terms) -> Randomization:
+    """Randomisation with every term off except the given ones."""
+    return dataclasses.replace(OFF, **terms)
+
+
+def make(name="h1", n=4, randomization=OFF, seed=0, **kw) -> BatchSim:
+    return BatchSim(get_robot(name), n, randomization=randomization, seed=seed, **kw)
+
+
+@pytest.fixture
+def sims():
+    """Collects the sims a test builds and closes their thread pools."""
+    made = []
+
+    def factory(*args, **kw):
+        made.append(make(*args, **kw))
+        return made[-1]
+
+    yield factory
+    for sim in made:
+        sim.close()
+
+
+def default_targets(sim: BatchSim) -> np.ndarray:
+    return np.tile(sim.robot.default_pose, (sim.num_worlds, 1))
+
+
+def random_targets(sim: BatchSim, rng: np.random.Generator, scale: float | None = None) -> np.ndarray:
+    scale = sim.robot.action_scale if scale is None else scale
+    return sim.robot.default_pose + scale * rng.uniform(-1.0, 1.0, (sim.num_worlds, sim.robot.num_dof))
+
+
+def snapshot(sim: BatchSim) -> dict[str, np.ndarray]:
+    return {k: np.array(getattr(sim, k), copy=True) for k in WORLD_ARRAYS}
+
+
+def rollout(sim: BatchSim, steps: int, seed: int = 1, scale: float | None = None) -> list[dict]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(steps):
+        sim.step(random_targets(sim, rng, scale))
+        out.append(snapshot(sim))
+    return out
+
+
+# -------------------------------------------------------------------------------- layout
+
+
+@pytest.mark.parametrize("name", ["h1", "h1_2"])
+def test_array_shapes(sims, name):
+    sim = sims(name, n=4)
+    n, dof = 4, sim.robot.num_dof
+    expected = {"base_pos": (n, 3), "base_quat": (n, 4), "base_lin_vel": (n, 3), "base_ang_vel": (n, 3),
+                "joint_pos": (n, dof), "joint_vel": (n, dof), "joint_acc": (n, dof), "torque": (n, dof),
+                "foot_pos": (n, 2, 3), "foot_vel": (n, 2, 3), "foot_force": (n, 2, 3),
+                "foot_contact": (n, 2), "diverged": (n,), "targets": (n, dof)}
+    for _ in range(2):  # before and after a step
+        for attr, shape in expected.items():
+            assert getattr(sim, attr).shape == shape, attr
+        assert sim.foot_contact.dtype == bool and sim.diverged.dtype == bool
+        sim.step(default_targets(sim))
+    np.testing.assert_allclose(np.linalg.norm(sim.base_quat, axis=1), 1.0)
+    assert sim.policy_dt == pytest.approx(sim.robot.policy_dt)
+
+
+# ------------------------------------------------------------------------------- physics
+
+
+@pytest.mark.parametrize("name", ["h1", "h1_2"])
+def test_standing_feet_carry_the_weight(sims, name):
+    sim = sims(name, n=2)
+    weight = 9.81 * mujoco.mj_getTotalmass(sim.model)
+    assert sim.foot_contact.all()  # standing from the start
+    load = []
+    for _ in range(25):  # 0.5 s: the zero-action robot only tips over after ~1 s
+        sim.step(default_targets(sim))
+        load.append(sim.foot_force[:, :, 2].sum(axis=1))
+    load = np.array(load[10:])  # after the initial settling of the servos
+    assert sim.foot_contact.all()
+    assert (load > 0).all()
+    np.testing.assert_allclose(load.mean(axis=0), weight, rtol=0.10)
+    # both feet share the load (symmetric pose): neither carries less than a quarter
+    assert (sim.foot_force[:, :, 2] > 0.25 * weight).all()
+    assert (np.abs(sim.base_pos[:, 2] - sim.robot.base_height) < 0.1).all()
+
+
+@pytest.mark.parametrize("name", ["h1", "h1_2"])
+def test_torque_within_limits_under_random_targets(sims, name):
+    sim = sims(name, n=4)
+    limit = sim.robot.torque_limit
+    saturated = np.zeros(sim.robot.num_dof, dtype=bool)
+    for state in rollout(sim, 10, scale=2.0):  # far targets: the servos saturate
+        assert (np.abs(state["torque"]) <= limit + 1e-6).all()
+        saturated |= np.isclose(np.abs(state["torque"]), limit).any(axis=0)
+    assert saturated.any()  # the clamp was exercised, not just never reached
+
+
+# ------------------------------------------------------------------------- randomisation
+
+
+def test_same_seed_same_trajectory_different_seed_different_draws(sims):
+    rnd = dataclasses.replace(DEFAULT, push_interval=0.1)
+    a, b = sims(n=3, randomization=rnd, seed=7), sims(n=3, randomization=rnd, seed=7)
+    for sa, sb in zip(rollout(a, 12), rollout(b, 12)):
+        for key in sa:
+            np.testing.assert_array_equal(sa[key], sb[key], err_msg=key)
+    c = sims(n=3, randomization=rnd, seed=8)
+    assert not np.array_equal(a.friction, c.friction)
+    assert not np.array_equal(a.mass_scale, c.mass_scale)
+    assert not np.array_equal(a.kp_scale, c.kp_scale)
+    assert not np.array_equal(a.base_com_offset, c.base_com_offset)
+
+
+def test_default_randomization_draws_in_range(sims):
+    sim = sims(n=8, randomization=DEFAULT)
+    nominal = sim.model
+    base = nominal.body(sim.robot.base_name).id
+    assert len({id(m) for m in sim.models}) == 8  # one model per world
+    assert len(np.unique(sim.friction)) == 8
+    for w, model in enumerate(sim.models):
+        assert 0.2 <= sim.friction[w] <= 1.1
+        np.testing.assert_array_equal(model.geom_friction[:, 0], sim.friction[w])
+        scale = sim.mass_scale[w]
+        assert ((0.7 <= scale) & (scale <= 1.3)).all()
+        np.testing.assert_allclose(model.body_mass[1:], nominal.body_mass[1:] * scale)
+        np.testing.assert_allclose(model.body_inertia[1:], nominal.body_inertia[1:] * scale[:, None])
+        kp, kd = sim.kp_scale[w], sim.kd_scale[w]
+        assert ((0.75 <= kp) & (kp <= 1.25)).all() and ((0.75 <= kd) & (kd <= 1.25)).all()
+        np.testing.assert_allclose(model.actuator_gainprm[:, 0], sim.robot.kp * kp)
+        np.testing.assert_allclose(model.actuator_biasprm[:, 1], -sim.robot.kp * kp)
+        np.testing.assert_allclose(model.actuator_biasprm[:, 2], -sim.robot.kd * kd)
+        offset = sim.base_com_offset[w]
+        assert ((-0.1 <= offset) & (offset <= 0.0)).all()
+        np.testing.assert_allclose(model.body_ipos[base], nominal.body_ipos[base] + offset)
+        others = np.arange(nominal.nbody) != base
+        np.testing.assert_array_equal(model.body_ipos[others], nominal.body_ipos[others])
+    lo, hi = (int(round(t / sim.dt)) for t in DEFAULT.control_delay)
+    assert ((lo <= sim.delay_substeps) & (sim.delay_substeps <= hi)).all()
+    assert len(np.unique(sim.delay_substeps)) > 1
+    # the nominal model is never written
+    robot = sim.robot.spec().compile()
+    np.testing.assert_array_equal(nominal.actuator_gainprm[:, 0], sim.robot.kp)
+    np.testing.assert_array_equal(nominal.body_mass[1:], robot.body_mass[1:])
+
+
+def _deviations(sim: BatchSim) -> set[str]:
+    """Which randomised quantities differ from nominal in any world."""
+    m = sim.model
+    out = set()
+    if any(not np.array_equal(w.geom_friction, m.geom_friction) for w in sim.models) \
+            or (sim.friction != m.geom_friction[:, 0].max()).any():
+        out.add("friction")
+    if sim.base_com_offset.any() or any(not np.array_equal(w.body_ipos, m.body_ipos) for w in sim.models):
+        out.add("base_com_offset")
+    if (sim.mass_scale != 1).any() or any(not np.array_equal(w.body_mass, m.body_mass) for w in sim.models):
+        out.add("link_mass_scale")
+    if (sim.kp_scale != 1).any() or any(
+            not np.array_equal(w.actuator_gainprm, m.actuator_gainprm)
+            or not np.array_equal(w.actuator_biasprm[:, 1], m.actuator_biasprm[:, 1]) for w in sim.models):
+        out.add("kp_scale")
+    if (sim.kd_scale != 1).any() or any(
+            not np.array_equal(w.actuator_biasprm[:, 2], m.actuator_biasprm[:, 2]) for w in sim.models):
+        out.add("kd_scale")
+    if sim.delay_substeps.any():
+        out.add("control_delay")
+    return out
+
+
+@pytest.mark.parametrize("term", MODEL_TERMS + ("control_delay",))
+def test_each_term_switches_alone(sims, term):
+    sim = sims(n=4, randomization=only(**{term: getattr(DEFAULT, term)}))
+    assert _deviations(sim) == {term}
+    sim.reset([2])  # a reset resamples the term, still alone
+    assert _deviations(sim) == {term}
+
+
+def test_off_leaves_everything_nominal(sims):
+    sim = sims(n=3, randomization=OFF)
+    assert _deviations(sim) == set()
+    assert all(m is sim.model for m in sim.models)  # nothing to write: the worlds share it
+    np.testing.assert_array_equal(sim.friction, sim.model.geom_friction[:, 0].max())
+    # nothing moves the base horizontally: no pushes
+    q = np.tile(sim.default_qpos(), (3, 1))
+    q[:, 2] = 5.0  # in free fall only a push could change horizontal velocity
+    sim.reset(qpos=q)
+    for _ in range(10):
+        sim.step(default_targets(sim))
+    assert np.abs(sim.base_lin_vel_world[:, :2]).max() < 1e-9
+
+
+@pytest.mark.parametrize("bad", [
+    dict(friction=(1.1, 0.2)), dict(link_mass_scale=(float("nan"), 1.3)), dict(kp_scale=(0.75, float("inf"))),
+    dict(kd_scale=(1.25, 0.75)), dict(base_com_offset=(0.0, float("nan"))), dict(control_delay=(0.06, 0.02)),
+    dict(control_delay=(-0.01, 0.02)), dict(push_interval=0.0), dict(push_interval=-1.0),
+])
+def test_invalid_randomization_rejected(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        Randomization(**bad)
+
+
+# ------------------------------------------------------------------------- control delay
+
+
+@pytest.mark.parametrize("name", ["h1", "h1_2"])
+def test_control_delay_lags_the_response(sims, name):
+    """A 40 ms delay: a step of targets has no effect for two 20 ms policy steps, then the joints
+    respond as an undelayed robot did right after the step."""
+    delayed = sims(name, n=1, randomization=only(control_delay=(0.04, 0.04)))
+    immediate = sims(name, n=1, randomization=OFF)
+    held = sims(name, n=1, randomization=OFF)  # never sees the new targets
+    assert delayed.policy_dt == pytest.approx(0.02)
+    np.testing.assert_array_equal(delayed.delay_substeps, round(0.04 / delayed.dt))
+    new = default_targets(delayed) + 0.3
+    for k in range(2):
+        delayed.step(new)
+        immediate.step(new)
+        held.step(default_targets(held))
+        if k == 0:
+            first_response = immediate.joint_pos - held.joint_pos
+        # with the delay, the servos still track the old target: bitwise the held trajectory
+        np.testing.assert_array_equal(delayed.torque, held.torque)
+        np.testing.assert_array_equal(delayed.joint_pos, held.joint_pos)
+        # without it, the joints have started towards the new target
+        assert np.abs(immediate.joint_pos - held.joint_pos).max() > 0.03
+        np.testing.assert_array_equal(delayed.targets, new)  # what was issued, not what is applied
+    delayed.step(new)
+    held.step(default_targets(held))
+    assert not np.array_equal(delayed.torque, held.torque)  # 40 ms later the step arrives
+    lagged_response = delayed.joint_pos - held.joint_pos
+    size = np.abs(first_response).max()
+    assert np.abs(lagged_response - first_response).max() < 0.25 * size
+
+
+def test_partial_control_delay_applies_within_a_policy_step(sims):
+    """30 ms = 1.5 policy steps: the new target starts mid-way through the second step."""
+    delayed = sims(n=1, randomization=only(control_delay=(0.03, 0.03)))
+    held = sims(n=1, randomization=OFF)
+    new = default_targets(delayed) + 0.2
+    delayed.step(new)
+    held.step(default_targets(held))
+    np.testing.assert_array_equal(delayed.joint_pos, held.joint_pos)
+    delayed.step(new)
+    held.step(default_targets(held))
+    assert not np.array_equal(delayed.joint_pos, held.joint_pos)
+
+
+# --------------------------------------------------------------------------------- pushes
+
+
+def test_pushes_kick_the_base_at_the_interval(sims):
+    rnd = only(push_interval=0.1, push_velocity=1.0)
+    sim = sims(n=3, randomization=rnd, seed=4)
+    every = int(round(0.1 / sim.policy_dt))
+    assert every == 5
+    q = np.tile(sim.default_qpos(), (3, 1))
+    q[:, 2] = 5.0  # airborne: no ground contact to absorb the kick within the step
+    sim.reset(qpos=q)
+    prev = sim.base_lin_vel_world[:, :2].copy()
+    for k in range(1, 2 * every + 2):
+        sim.step(default_targets(sim))
+        v = sim.base_lin_vel_world[:, :2].copy()
+        jump = np.linalg.norm(v - prev, axis=1)
+        if (k - 1) % every == 0 and k > 1:  # the step that starts at t = push_interval, 2 x ...
+            np.testing.assert_allclose(jump, rnd.push_velocity, rtol=0.02)
+        else:
+            assert (jump < 1e-6).all(), (k, jump)
+        prev = v
+    assert not sim.diverged.any()
+
+
+def test_push_on_the_ground(sims):
+    sim = sims(n=2, randomization=only(push_interval=0.1, push_velocity=1.0), seed=0)
+    speeds = []
+    for _ in range(6):
+        sim.step(default_targets(sim))
+        speeds.append(np.linalg.norm(sim.base_lin_vel_world[:, :2], axis=1))
+    assert (speeds[4] < 0.2).all()
+    np.testing.assert_allclose(speeds[5] - speeds[4], 1.0, atol=0.1)
+
+
+# --------------------------------------------------------------------------------- resets
+
+
+def test_partial_reset_touches_only_that_world(sims):
+    rnd = dataclasses.replace(DEFAULT, push_interval=None)
+    sim, twin = sims(n=3, randomization=rnd, seed=2), sims(n=3, randomization=rnd, seed=2)
+    rollout(sim, 5)
+    rollout(twin, 5)
+    before = snapshot(sim)
+    params = {k: getattr(sim, k).copy() for k in ("friction", "mass_scale", "kp_scale", "kd_scale",
+                                                   "base_com_offset", "delay_substeps")}
+    gains = [m.actuator_gainprm.copy() for m in sim.models]
+    assert not np.array_equal(before["qpos"][1], sim.default_qpos())
+
+    assert sim.reset([1]).tolist() == [1]
+    after = snapshot(sim)
+    np.testing.assert_array_equal(sim.qpos[1], sim.default_qpos())
+    np.testing.assert_array_equal(sim.qvel[1], 0.0)
+    assert sim.time[1] == 0.0
+    np.testing.assert_array_equal(sim.targets[1], sim.robot.default_pose)
+    np.testing.assert_array_equal(sim.joint_acc[1], 0.0)
+    assert sim.foot_contact[1].all()
+    for key in WORLD_ARRAYS:
+        np.testing.assert_array_equal(after[key][[0, 2]], before[key][[0, 2]], err_msg=key)
+    for key, value in params.items():
+        np.testing.assert_array_equal(getattr(sim, key)[[0, 2]], value[[0, 2]], err_msg=key)
+    np.testing.assert_array_equal(sim.models[0].actuator_gainprm, gains[0])
+    np.testing.assert_array_equal(sim.models[2].actuator_gainprm, gains[2])
+    assert not np.array_equal(sim.kp_scale[1], params["kp_scale"][1])  # world 1 was resampled
+    assert sim.episode_steps[1] == 0
+    # and worlds 0 and 2 carry on exactly as if nothing had happened
+    targets = random_targets(sim, np.random.default_rng(9))
+    sim.step(targets)
+    twin.step(targets)
+    for key in WORLD_ARRAYS:
+        np.testing.assert_array_equal(getattr(sim, key)[[0, 2]], getattr(twin, key)[[0, 2]], err_msg=key)
+
+
+def test_reset_with_explicit_state(sims):
+    sim = sims(n=2)
+    q = np.tile(sim.default_qpos(), (1, 1))
+    q[0, 0] = 0.5
+    v = np.zeros((1, sim.model.nv))
+    v[0, 0] = 0.3
+    sim.reset([0], qpos=q, qvel=v)
+    assert sim.base_pos[0, 0] == 0.5 and sim.base_lin_vel_world[0, 0] == 0.3
+    with pytest.raises(ValueError, match="qpos"):
+        sim.reset([0], qpos=np.zeros((1, 3)))
+    with pytest.raises(ValueError, match="qvel"):
+        sim.reset([0], qvel=np.full((1, sim.model.nv), np.nan))
+
+
+# --------------------------------------------------------------------------------- faults
+
+
+@pytest.mark.parametrize("kind", ["nan", "inf", "shape"])
+def test_bad_targets_rejected(sims, kind):
+    sim = sims(n=2)
+    before = snapshot(sim)
+    targets = default_targets(sim)
+    if kind == "nan":
+        targets[1, 3] = np.nan
+    elif kind == "inf":
+        targets[0, 0] = np.inf
+    else:
+        targets = targets[:, :-1]
+    with pytest.raises(ValueError, match="targets"):
+        sim.step(targets)
+    for key, value in snapshot(sim).items():  # a rejected step changes nothing
+        np.testing.assert_array_equal(value, before[key], err_msg=key)
+
+
+@pytest.mark.parametrize("worlds", [[3], [-1], [0, 5]])
+def test_reset_out_of_range_rejected(sims, worlds):
+    sim = sims(n=3)
+    with pytest.raises(ValueError, match="worlds"):
+        sim.reset(worlds)
+
+
+def test_reset_rejects_boolean_mask(sims):
+    sim = sims(n=3)
+    sim.step(default_targets(sim))
+    before = snapshot(sim)
+    with pytest.raises(ValueError, match="worlds"):
+        sim.reset(np.array([False, False, True]))
+    for key, value in snapshot(sim).items():
+        np.testing.assert_array_equal(value, before[key], err_msg=key)
+    assert sim.reset(np.flatnonzero([False, False, True])).tolist() == [2]
+    assert sim.time.tolist() == [sim.policy_dt, sim.policy_dt, 0.0]
+
+
+@pytest.mark.parametrize("n", [0, -1, 1.5])
+def test_bad_world_count_rejected(n):
+    with pytest.raises(ValueError, match="num_worlds"):
+        BatchSim(get_robot("h1"), n)
+
+
+def _provoke(sim: BatchSim, how: str) -> None:
+    if how == "velocity":
+        sim.qvel[1] = 1e4
+    else:  # an unstable model: near-massless links (restored by the next mass draw)
+        sim.models[1].body_mass[1:] *= 1e-12
+        sim.models[1].body_inertia[1:] *= 1e-12
+
+
+@pytest.mark.parametrize("how", ["velocity", "model"])
+def test_diverging_world_is_reset_others_continue(sims, how, monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT into the working directory
+    rnd = only(link_mass_scale=DEFAULT.link_mass_scale, kp_scale=DEFAULT.kp_scale)
+    sim, twin = sims(n=3, randomization=rnd, seed=5), sims(n=3, randomization=rnd, seed=5)
+    assert sim.models[1] is not sim.models[0]  # per-world models: the fault stays in world 1
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        targets = random_targets(sim, rng)
+        sim.step(targets)
+        twin.step(targets)
+    _provoke(sim, how)
+    targets = random_targets(sim, rng)
+    sim.step(targets)
+    twin.step(targets)
+
+    assert sim.diverged.tolist() == [False, True, False]
+    assert not twin.diverged.any()
+    for key in WORLD_ARRAYS:
+        value = getattr(sim, key)
+        assert np.isfinite(value).all(), key
+        np.testing.assert_array_equal(value[[0, 2]], getattr(twin, key)[[0, 2]], err_msg=key)
+    np.testing.assert_array_equal(sim.qpos[1], sim.default_qpos())
+    np.testing.assert_array_equal(sim.qvel[1], 0.0)
+    assert sim.time[1] == 0.0
+    # world 1 runs on afterwards, nominal again, and the flags clear
+    for _ in range(3):
+        sim.step(default_targets(sim))
+        assert not sim.diverged.any()
+    assert np.isfinite(sim.qpos).all() and np.isfinite(sim.torque).all()
+    assert sim.models[1].body_mass[1:].min() > 0.5 * sim.model.body_mass[1:].min()
+
+
+# -------------------------------------------------------------------------------- terrain
+
+
+def test_rough_terrain(sims):
+    sim = sims(n=2, terrain="rough")
+    assert sim.model.nhfield == 1
+    ground = sim.model.geom("ground")
+    assert ground.type[0] == mujoco.mjtGeom.mjGEOM_HFIELD
+    assert np.ptp(sim.model.hfield_data) > 0  # actually rough away from the spawn
+    for _ in range(5):
+        sim.step(default_targets(sim))
+    assert sim.foot_contact.all()
+    assert (sim.foot_force[:, :, 2] > 0).all()
+    assert np.isfinite(sim.qpos).all()
+
+
+def test_unknown_terrain_rejected():
+    with pytest.raises(ValueError, match="terrain"):
+        BatchSim(get_robot("h1"), 1, terrain="lava")
+
+
+# -------------------------------------------------------------------------------- threads
+
+
+def test_thread_count_does_not_change_results(sims):
+    one = sims(n=4, nthread=1, randomization=DEFAULT, seed=11)
+    two = sims(n=4, nthread=2, randomization=DEFAULT, seed=11)
+    for s1, s2 in zip(rollout(one, 8), rollout(two, 8)):
+        for key in s1:
+            np.testing.assert_array_equal(s1[key], s2[key], err_msg=key)
