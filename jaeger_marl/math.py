@@ -5,12 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 
-def quat_rotate_inverse(q: np.ndarray, v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """Rotate world vectors ``v`` [N,3] into the frames given by ``q`` [N,4]: R(q)^T v."""
-    w = q[:, 0:1]
-    u = q[:, 1:4]
-    t = 2.0 * np.cross(u, v)
-    return np.add(v - w * t, np.cross(u, t), out=out)
+def projected_gravity(q: np.ndarray) -> np.ndarray:
+    """Unit gravity (0, 0, -1) seen from the frames ``q`` [N,4]: -R(q)^T e_z, without cross products."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack([2 * (w * y - x * z), -2 * (y * z + w * x), 2 * (x * x + y * y) - 1], axis=1)
 
 
 def quat_to_rpy(q: np.ndarray) -> np.ndarray:

@@ -26,7 +26,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from ..math import quat_rotate_inverse, quat_to_rpy
+from ..math import projected_gravity, quat_to_rpy
 from ..robots import Robot, get_robot
 from ..sim import BatchSim
 from .config import TaskConfig
@@ -34,8 +34,6 @@ from .kinematics import sole_heights
 from .motion_library import MotionLibrary
 from .procedural import procedural_library
 from .rewards import active_terms
-
-GRAVITY = np.array([0.0, 0.0, -1.0])
 
 
 @lru_cache(maxsize=8)
@@ -233,7 +231,7 @@ class WbcTask:
         self.steps += 1
         self.clip_time += self.dt
         self.gait_phase = (self.gait_phase + self.dt / self.config.gait_period) % 1.0
-        everyone = np.arange(n)
+        everyone = slice(None)  # a slice, not an index array: no gather copies on the hot path
         self._advance_commands()
         self._update_references(everyone)
         self._update_feet()
@@ -267,7 +265,7 @@ class WbcTask:
         """The per-step observation and the critic state for ``ids``."""
         sim, cfg, r = self.sim, self.config, self.robot
         d = r.num_dof
-        self.projected_gravity = quat_rotate_inverse(sim.base_quat, np.broadcast_to(GRAVITY, (self.num_worlds, 3)))
+        self.projected_gravity = projected_gravity(sim.base_quat)
         self.base_rpy = quat_to_rpy(sim.base_quat)
         yaw = self.base_rpy[:, 2]
         c, s = np.cos(yaw), np.sin(yaw)
