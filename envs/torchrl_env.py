@@ -55,13 +55,21 @@ class HumanoidWbcTorchEnv(EnvBase):
             rew[g] = Composite(reward=Unbounded((n, 1, 1), device=self.device), shape=(n, 1))
             done[g] = Composite(done=flag(1, 1), terminated=flag(1, 1), truncated=flag(1, 1),
                                 shape=(n, 1))
-        info = Composite({name: Unbounded((n,), device=self.device) for name in t.reward_terms},
+        info = Composite({name: Unbounded((n,), device=self.device) for name in self._info_keys()},
                          shape=(n,))
         self.observation_spec = Composite(**obs, state=Unbounded((n, t.state_dim), device=self.device),
                                           info=info, shape=(n,))
         self.action_spec = Composite(**act, shape=(n,))
         self.reward_spec = Composite(**rew, shape=(n,))
         self.done_spec = Composite(**done, done=flag(1), terminated=flag(1), truncated=flag(1), shape=(n,))
+
+    def _info_keys(self) -> list[str]:
+        return [*self.task.reward_terms, "episode_return", "episode_length"]
+
+    def _info(self) -> dict[str, np.ndarray]:
+        """Per world: each reward term's weighted value, and the episode's return and length so far."""
+        t = self.task
+        return {**t.reward_terms, "episode_return": t.episode_return, "episode_length": t.steps}
 
     @property
     def num_worlds(self) -> int:
@@ -77,7 +85,7 @@ class HumanoidWbcTorchEnv(EnvBase):
         truncated = self._tensor(t.truncated).unsqueeze(-1)
         done = terminated | truncated
         out = {"state": self._tensor(t.state),
-               "info": {name: self._tensor(v).float() for name, v in t.reward_terms.items()},
+               "info": {name: self._tensor(v).float() for name, v in self._info().items()},
                "done": done, "terminated": terminated, "truncated": truncated}
         reward = self._tensor(t.reward).float().view(n, 1, 1) if with_reward else None
         windows = {"upper": t.upper_obs, "lower": t.lower_obs}

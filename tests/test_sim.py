@@ -418,9 +418,12 @@ def test_diverging_world_is_reset_others_continue(sims, how, monkeypatch, tmp_pa
         sim.step(targets)
         twin.step(targets)
     _provoke(sim, how)
-    targets = random_targets(sim, rng)
-    sim.step(targets)
-    twin.step(targets)
+    for _ in range(10):  # an unstable model blows up within a few steps, how soon depends on the draw
+        targets = random_targets(sim, rng)
+        sim.step(targets)
+        twin.step(targets)
+        if sim.diverged.any():
+            break
 
     assert sim.diverged.tolist() == [False, True, False]
     assert not twin.diverged.any()

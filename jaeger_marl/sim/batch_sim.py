@@ -18,8 +18,9 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
+from .. import snapshot
 from ..robots.robot import Robot
-from .randomization import ModelRandomizer, Randomization
+from .randomization import DYNAMICS_FIELDS, ModelRandomizer, Randomization
 from .scene import build_scene
 
 # A joint or base speed above this (rad/s or m/s) is not a humanoid any more: treat as divergence.
@@ -59,7 +60,7 @@ class BatchSim:
         self._check_layout()
         self._randomizer = ModelRandomizer(m, m.body(robot.base_name).id, self.randomization)
         self.models = [copy.copy(m) for _ in range(n)] if self._randomizer.touches_model else [m] * n
-        self._pool = mujoco.rollout.Rollout(nthread=0 if self.nthread == 1 else self.nthread)
+        self._pool = self._new_pool()
         self._datas = [mujoco.MjData(m) for _ in range(max(1, self.nthread))]
         self._scratch = mujoco.MjData(m)
 
@@ -175,14 +176,9 @@ class BatchSim:
         v = np.zeros((k, m.nv)) if qvel is None else self._checked(qvel, (k, m.nv), "qvel")
         rnd = self.randomization
         for j, w in enumerate(ids):
-            if self._randomizer.touches_model:
-                drawn = self._randomizer.apply(self.models[w], self.rng)
-                self.friction[w] = drawn["friction"]
-                self.mass_scale[w] = drawn["mass_scale"]
-                self.base_com_offset[w] = drawn["base_com_offset"]
-                self.kp_scale[w], self.kd_scale[w] = drawn["kp_scale"], drawn["kd_scale"]
-            else:
-                self.friction[w] = m.geom_friction[:, 0].max()
+            for name, value in self._randomizer.sample(m, self.rng).items():
+                getattr(self, name)[w] = value
+            self._apply_dynamics(w)
             delay = self.rng.uniform(*rnd.control_delay) if rnd.control_delay else 0.0
             self.delay_substeps[w] = int(round(delay / self.dt))
             self._write_state(w, q[j], v[j])
@@ -262,6 +258,21 @@ class BatchSim:
             self.qvel[due, 0] += self.randomization.push_velocity * np.cos(angle)
             self.qvel[due, 1] += self.randomization.push_velocity * np.sin(angle)
 
+    def state_dict(self) -> dict:
+        """Everything needed to continue exactly from here (physics, delays, randomisation, RNG)."""
+        return snapshot.take(self, scalars=("_head",))
+
+    def load_state_dict(self, state: dict) -> None:
+        snapshot.restore(self, state, scalars=("_head",))
+        for w in range(self.num_worlds):
+            self._apply_dynamics(w)
+
+    def _apply_dynamics(self, w: int) -> None:
+        """Write world ``w``'s drawn dynamics (friction, masses, CoM, gains) into its model."""
+        if self._randomizer.touches_model:
+            self._randomizer.write(self.models[w], {name: getattr(self, name)[w]
+                                                    for name in DYNAMICS_FIELDS})
+
     @property
     def physics_state(self) -> np.ndarray:
         """[N, nstate] full physics state (mjSTATE_FULLPHYSICS) of every world, read-only view."""
@@ -269,11 +280,25 @@ class BatchSim:
         view.setflags(write=False)
         return view
 
+    def _new_pool(self) -> mujoco.rollout.Rollout:
+        return mujoco.rollout.Rollout(nthread=0 if self.nthread == 1 else self.nthread)
+
     def close(self) -> None:
         """Stop the thread pool (also happens when the object is collected)."""
         if self._pool is not None:
             self._pool.close()
             self._pool = None
+
+    # Pickling (SuperSuit's vector envs and subprocess workers copy envs that way): the thread pool
+    # cannot be pickled, and the state views would come back as detached copies, so both are rebuilt.
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_pool": None}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._pool = self._new_pool()
+        self._bind_views()
+        self._read_feet()
 
     def __repr__(self) -> str:
         return (f"BatchSim({self.robot.name!r}, num_worlds={self.num_worlds}, nthread={self.nthread}, "

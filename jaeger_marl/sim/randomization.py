@@ -7,12 +7,14 @@ simulator's seeded generator. Model-level terms are written into that world's ow
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import Optional
+from typing import Any, Optional
 
 import mujoco
 import numpy as np
 
 Range = Optional[tuple[float, float]]
+# What ModelRandomizer draws per world; BatchSim keeps one [N, ...] array of each, by these names.
+DYNAMICS_FIELDS = ("friction", "mass_scale", "base_com_offset", "kp_scale", "kd_scale")
 
 
 @dataclass(frozen=True)
@@ -67,7 +69,6 @@ class ModelRandomizer:
         self._ipos = nominal.body_ipos.copy()
         self._gain = nominal.actuator_gainprm[:, 0].copy()
         self._bias = nominal.actuator_biasprm[:, :3].copy()
-        self.params = {}  # last sampled values per world, for privileged observations and logging
 
     @property
     def touches_model(self) -> bool:
@@ -75,29 +76,27 @@ class ModelRandomizer:
         return any(r is not None for r in (c.friction, c.base_com_offset, c.link_mass_scale,
                                            c.kp_scale, c.kd_scale))
 
-    def apply(self, model: mujoco.MjModel, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        """Sample one world's dynamics into ``model``; returns what was drawn (nominal = 1 / 0)."""
+    def sample(self, model: mujoco.MjModel, rng: np.random.Generator) -> dict[str, Any]:
+        """Draw one world's dynamics (nominal = factor 1 / offset 0 where a term is off)."""
         c = self.config
         nbody, nu = model.nbody, model.nu
-        friction = rng.uniform(*c.friction) if c.friction else None
-        mass_scale = rng.uniform(*c.link_mass_scale, size=nbody) if c.link_mass_scale else np.ones(nbody)
-        mass_scale[0] = 1.0  # the world body
-        com = rng.uniform(*c.base_com_offset, size=3) if c.base_com_offset else np.zeros(3)
-        kp = rng.uniform(*c.kp_scale, size=nu) if c.kp_scale else np.ones(nu)
-        kd = rng.uniform(*c.kd_scale, size=nu) if c.kd_scale else np.ones(nu)
-
-        model.geom_friction[:, 0] = self._friction if friction is None else friction
-        model.body_mass[:] = self._mass * mass_scale
-        model.body_inertia[:] = self._inertia * mass_scale[:, None]
-        model.body_ipos[:] = self._ipos
-        model.body_ipos[self.base_body] += com
-        model.actuator_gainprm[:, 0] = self._gain * kp
-        model.actuator_biasprm[:, 1] = self._bias[:, 1] * kp
-        model.actuator_biasprm[:, 2] = self._bias[:, 2] * kd
+        mass_scale = rng.uniform(*c.link_mass_scale, size=nbody - 1) if c.link_mass_scale else np.ones(nbody - 1)
         return {
-            "friction": np.float64(self._friction.max() if friction is None else friction),
-            "mass_scale": mass_scale[1:],
-            "base_com_offset": com,
-            "kp_scale": kp,
-            "kd_scale": kd,
+            "friction": rng.uniform(*c.friction) if c.friction else float(self._friction.max()),
+            "mass_scale": mass_scale,
+            "base_com_offset": rng.uniform(*c.base_com_offset, size=3) if c.base_com_offset else np.zeros(3),
+            "kp_scale": rng.uniform(*c.kp_scale, size=nu) if c.kp_scale else np.ones(nu),
+            "kd_scale": rng.uniform(*c.kd_scale, size=nu) if c.kd_scale else np.ones(nu),
         }
+
+    def write(self, model: mujoco.MjModel, drawn: dict[str, Any]) -> None:
+        """Set ``model``'s dynamics to the nominal values modified by ``drawn``."""
+        scale = np.concatenate([[1.0], drawn["mass_scale"]])  # the world body keeps its (zero) mass
+        model.geom_friction[:, 0] = drawn["friction"] if self.config.friction else self._friction
+        model.body_mass[:] = self._mass * scale
+        model.body_inertia[:] = self._inertia * scale[:, None]
+        model.body_ipos[:] = self._ipos
+        model.body_ipos[self.base_body] += drawn["base_com_offset"]
+        model.actuator_gainprm[:, 0] = self._gain * drawn["kp_scale"]
+        model.actuator_biasprm[:, 1] = self._bias[:, 1] * drawn["kp_scale"]
+        model.actuator_biasprm[:, 2] = self._bias[:, 2] * drawn["kd_scale"]

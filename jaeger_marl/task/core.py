@@ -26,6 +26,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from .. import snapshot
 from ..math import projected_gravity, quat_to_rpy
 from ..robots import Robot, get_robot
 from ..sim import BatchSim
@@ -92,6 +93,7 @@ class WbcTask:
         self.first_contact = np.zeros((n, 2), dtype=bool)
         self._last_contact = np.zeros((n, 2), dtype=bool)
         self.reward = np.zeros(n)
+        self.episode_return = np.zeros(n)  # undiscounted sum of the shared reward so far
         self.reward_terms = {t.name: np.zeros(n) for t in self.terms}
         self.terminated = np.zeros(n, dtype=bool)
         self.truncated = np.zeros(n, dtype=bool)
@@ -118,6 +120,14 @@ class WbcTask:
         """Reseed every random draw (commands, clips, randomisation, pushes) from one seed."""
         self.rng = np.random.default_rng(seed)
         self.sim.rng = np.random.default_rng(self.rng.integers(2**63))
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue exactly from here (the motion library is configuration)."""
+        return {"task": snapshot.take(self, scalars=("_slot",)), "sim": self.sim.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        snapshot.restore(self, state["task"], scalars=("_slot",))
+        self.sim.load_state_dict(state["sim"])
 
     # ------------------------------------------------------------------------- observation views
     def window(self, steps: int) -> np.ndarray:
@@ -161,6 +171,7 @@ class WbcTask:
         self.air_time[ids] = 0.0
         self._last_contact[ids] = True
         self.terminated[ids] = self.truncated[ids] = False
+        self.episode_return[ids] = 0.0
         self._update_references(ids)
         self._write_observation(ids)
         # A new episode's history is its first observation repeated (no leak from the last one).
@@ -316,6 +327,7 @@ class WbcTask:
             value[:] = term.fn(self)
             value *= term.weight * self.dt
             self.reward += value
+        self.episode_return += self.reward
 
     def _compute_done(self) -> None:
         cfg, sim = self.config, self.sim

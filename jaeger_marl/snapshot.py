@@ -1,0 +1,33 @@
+"""Exact snapshots of simulator/task objects, so a resumed run continues bit for bit.
+
+An object's snapshot is every numpy array it owns (views are skipped: they follow their base),
+the named integer scalars, and its random generator's state.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterable
+
+import numpy as np
+
+
+def take(obj: Any, scalars: Iterable[str] = ()) -> dict[str, Any]:
+    state = {k: v.copy() for k, v in vars(obj).items() if isinstance(v, np.ndarray) and v.base is None}
+    state.update({k: getattr(obj, k) for k in scalars})
+    state["rng"] = obj.rng.bit_generator.state
+    return state
+
+
+def restore(obj: Any, state: dict[str, Any], scalars: Iterable[str] = ()) -> None:
+    scalars = set(scalars)
+    for key, value in state.items():
+        if key == "rng":
+            obj.rng.bit_generator.state = value
+        elif key in scalars:
+            setattr(obj, key, value)
+        else:
+            target = getattr(obj, key, None)
+            if not isinstance(target, np.ndarray) or target.shape != np.shape(value):
+                raise ValueError(f"snapshot field {key!r} does not fit this {type(obj).__name__} "
+                                 f"(expected shape {getattr(target, 'shape', None)}, got {np.shape(value)})")
+            target[...] = value
