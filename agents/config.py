@@ -1,0 +1,151 @@
+"""Training configuration: dataclasses whose defaults are the paper's values, named presets in
+TOML (``agents/presets/*.toml``), and ``--set section.key=value`` overrides from the CLI."""
+
+from __future__ import annotations
+
+import ast
+import tomllib
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+PRESETS_DIR = Path(__file__).with_name("presets")
+
+
+@dataclass
+class ModelConfig:
+    # Lower body: Gated Transformer-XL (paper appendix, "Transformer Architecture Parameters").
+    embed_dim: int = 384
+    num_heads: int = 6
+    num_blocks: int = 2
+    memory_length: int = 15
+    gru_bias: float = 0.0
+    hidden_size: int = 128
+    # Upper body: 3-layer MLP (unitree_rl_gym widths); critic: MLP on the critic state.
+    upper_hidden: tuple[int, ...] = (512, 256, 128)
+    critic_hidden: tuple[int, ...] = (512, 256, 128)
+    init_std: float = 0.5
+
+
+@dataclass
+class PPOConfig:
+    # Paper appendix, "Hyperparameters for RL Controller".
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    clip_epsilon: float = 0.2
+    entropy_coeff: float = 0.01
+    critic_coeff: float = 1.0
+    max_grad_norm: float = 1.0
+    num_epochs: int = 2
+    num_minibatches: int = 4
+    frames_per_batch: int = 4096
+
+
+@dataclass
+class RunConfig:
+    robot: str = "h1"
+    mode: str = "root"
+    num_worlds: int = 64
+    total_frames: int = 10_000_000
+    seed: int = 0
+    device: str = "cpu"
+    run_dir: str = "runs"
+    name: str = ""  # defaults to robot-mode-preset-seed
+    checkpoint_every_frames: int = 500_000
+    eval_episodes: int = 16
+    eval_seconds: float = 10.0
+    torch_threads: int = 1  # the physics pool uses the other core
+
+
+@dataclass
+class TrainConfig:
+    run: RunConfig = field(default_factory=RunConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    task: dict[str, Any] = field(default_factory=dict)  # TaskConfig overrides
+    preset: str = "paper"
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        cfg = cls()
+        apply(cfg, data)
+        return cfg
+
+
+def _coerce(current: Any, value: Any, key: str) -> Any:
+    if isinstance(current, bool):
+        if isinstance(value, str):
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(f"{key}: expected true/false, got {value!r}")
+            return value.lower() in ("true", "1")
+        return bool(value)
+    if isinstance(current, (int, float)):
+        try:
+            return int(float(value)) if isinstance(current, int) else float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{key}: expected a number, got {value!r}") from None
+    if isinstance(current, tuple):
+        seq = ast.literal_eval(value) if isinstance(value, str) else value
+        if not isinstance(seq, (list, tuple)):
+            raise ValueError(f"{key}: expected a list, got {value!r}")
+        return tuple(seq)
+    return value
+
+
+def apply(cfg: TrainConfig, data: dict[str, Any], prefix: str = "") -> None:
+    """Merge nested ``data`` into ``cfg``; unknown keys raise naming the key and the valid ones."""
+    valid = {f.name for f in fields(cfg)}
+    for key, value in data.items():
+        path = f"{prefix}{key}"
+        if key not in valid:
+            raise KeyError(f"unknown config key {path!r}; valid keys here: {sorted(valid)}")
+        current = getattr(cfg, key)
+        if is_dataclass(current):
+            if not isinstance(value, dict):
+                raise ValueError(f"{path}: expected a table of settings, got {value!r}")
+            apply(current, value, prefix=f"{path}.")
+        elif isinstance(current, dict):
+            current.update(value)
+        else:
+            setattr(cfg, key, _coerce(current, value, path))
+
+
+def parse_override(text: str) -> dict[str, Any]:
+    """``"ppo.lr=3e-4"`` -> ``{"ppo": {"lr": "3e-4"}}``; task values are parsed as Python literals."""
+    if "=" not in text:
+        raise ValueError(f"--set expects key=value, got {text!r}")
+    key, value = text.split("=", 1)
+    parts = key.strip().split(".")
+    if parts[0] == "task":
+        try:
+            value = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            pass  # a bare word such as "off" stays a string
+    out: dict[str, Any] = {}
+    node = out
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = value
+    return out
+
+
+def available_presets() -> list[str]:
+    return sorted(p.stem for p in PRESETS_DIR.glob("*.toml"))
+
+
+def load_config(preset: str = "paper", overrides: list[str] = ()) -> TrainConfig:
+    """A preset's config with ``key=value`` overrides applied, in order."""
+    path = PRESETS_DIR / f"{preset}.toml"
+    if not path.is_file():
+        raise ValueError(f"unknown preset {preset!r}; available: {available_presets()}")
+    cfg = TrainConfig(preset=preset)
+    with path.open("rb") as f:
+        apply(cfg, tomllib.load(f))
+    for text in overrides:
+        apply(cfg, parse_override(text))
+    return cfg

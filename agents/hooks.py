@@ -1,0 +1,142 @@
+"""Trainer hooks: every piece of the PPO recipe that is not the loss lives here, registered on
+``torchrl.trainers.Trainer`` stages, so later stages (curriculum, distillation) add hooks instead
+of editing the loop. A hook with state implements ``state_dict``/``load_state_dict`` and is
+saved in checkpoints."""
+
+from __future__ import annotations
+
+import time
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.trainers import TrainerHookBase
+
+from .mappo import shared_reward
+
+
+class StatelessHook(TrainerHookBase):
+    """A hook with nothing to checkpoint."""
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        pass
+
+
+class AdvantageHook(StatelessHook):
+    """``batch_process``: shared reward at the root, scaled by a :class:`ReturnScale`, then GAE
+    once per collected batch."""
+
+    def __init__(self, gae, scale: "ReturnScale"):
+        self.gae, self.scale = gae, scale
+
+    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        batch = shared_reward(batch)
+        batch.set(("next", "reward"), self.scale(batch))
+        with torch.no_grad():
+            self.gae(batch)
+        return batch
+
+    def register(self, trainer, name: str = "advantage"):
+        trainer.register_op("batch_process", self)
+
+
+class ReturnScale(TrainerHookBase):
+    """Divides rewards by the running std of the discounted return (as gymnasium's
+    NormalizeReward), so value targets stay O(1) whatever the reward weights: the paper's
+    penalties make raw returns O(100-1000), whose critic gradients would swamp the actors' under a
+    shared gradient-norm clip. Logged returns stay unscaled (they come from the env's info)."""
+
+    def __init__(self, gamma: float, num_worlds: int, epsilon: float = 1e-8):
+        self.gamma, self.epsilon = gamma, epsilon
+        self.running = torch.zeros(num_worlds)
+        self.count, self.mean, self.var = 0, 0.0, 1.0
+
+    def __call__(self, batch: TensorDictBase) -> torch.Tensor:
+        reward = batch.get(("next", "reward"))  # [N, T, 1]
+        done = batch.get(("next", "done"))
+        returns = torch.empty_like(reward[..., 0])
+        for t in range(reward.shape[1]):
+            self.running = self.running * self.gamma + reward[:, t, 0]
+            returns[:, t] = self.running
+            self.running = self.running * ~done[:, t, 0]
+        self._update(returns.reshape(-1).double())
+        return reward / (self.var ** 0.5 + self.epsilon)
+
+    def _update(self, x: torch.Tensor) -> None:
+        """Chan et al.'s parallel update of the running mean and variance."""
+        n, mean, var = x.numel(), x.mean().item(), x.var(unbiased=False).item()
+        total = self.count + n
+        delta = mean - self.mean
+        m2 = self.var * self.count + var * n + delta ** 2 * self.count * n / total
+        self.count, self.mean, self.var = total, self.mean + delta * n / total, m2 / total
+
+    def register(self, trainer, name: str = "return_scale"):
+        pass  # called by AdvantageHook, which owns the order of operations
+
+    def state_dict(self) -> dict:
+        return {"running": self.running.clone(), "count": self.count, "mean": self.mean, "var": self.var}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.running = state_dict["running"].clone()
+        self.count, self.mean, self.var = state_dict["count"], state_dict["mean"], state_dict["var"]
+
+
+class MinibatchIterator(TrainerHookBase):
+    """``pre_epoch`` shuffles the flattened batch; ``process_optim_batch`` hands out the next slice.
+
+    Its own seeded generator keeps minibatch order reproducible and restorable from a checkpoint.
+    """
+
+    def __init__(self, num_minibatches: int, seed: int):
+        self.num_minibatches = num_minibatches
+        self.generator = torch.Generator().manual_seed(seed)
+        self._chunks: list[TensorDictBase] = []
+
+    def shuffle(self, batch: TensorDictBase) -> TensorDictBase:
+        flat = batch.reshape(-1)
+        order = torch.randperm(flat.numel(), generator=self.generator)
+        self._chunks = list(flat[order].chunk(self.num_minibatches))
+        return batch
+
+    def next_minibatch(self, batch: TensorDictBase) -> TensorDictBase | None:
+        return self._chunks.pop(0) if self._chunks else None
+
+    def register(self, trainer, name: str = "minibatches"):
+        trainer.register_op("pre_epoch", self.shuffle)
+        trainer.register_op("process_optim_batch", self.next_minibatch)
+
+    def state_dict(self):
+        return {"generator": self.generator.get_state()}
+
+    def load_state_dict(self, state_dict):
+        self.generator.set_state(state_dict["generator"])
+
+
+class TrainingStats(StatelessHook):
+    """``pre_steps_log``: finished episodes' return and length, each reward term, frames/s."""
+
+    def __init__(self):
+        self._last_time = None
+
+    def __call__(self, batch: TensorDictBase) -> dict:
+        now = time.perf_counter()
+        stats = {}
+        if self._last_time is not None:
+            stats["fps"] = batch.numel() / (now - self._last_time)
+        self._last_time = now
+        done = batch.get(("next", "done")).squeeze(-1)
+        info = batch.get(("next", "info"))
+        if done.any():
+            stats["episode_return"] = info["episode_return"][done].mean().item()
+            stats["episode_length"] = info["episode_length"][done].mean().item()
+        stats["reward_per_step"] = batch.get(("next", "reward")).mean().item()
+        for key in info.keys():
+            if key not in ("episode_return", "episode_length"):
+                stats[f"reward/{key}"] = info[key].mean().item()
+        stats["done_fraction"] = done.float().mean().item()
+        return stats
+
+    def register(self, trainer, name: str = "training_stats"):
+        trainer.register_op("pre_steps_log", self)

@@ -1,0 +1,160 @@
+"""The MAPPO training run on ``torchrl.trainers.Trainer``.
+
+:class:`MappoRun` builds the batched env, the two actors and the critic, the collector, the
+per-group PPO loss and the trainer, then registers the recipe as hooks (advantage, minibatches,
+statistics, checkpoints). Everything a run writes goes to its directory: ``config.json`` (the
+resolved config), ``metrics.csv`` and TensorBoard events, ``checkpoints/last.pt``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.envs import TransformedEnv
+from torchrl.trainers import DefaultOptimizationStepper, Trainer, TrainerHookBase
+
+from jaeger_marl.envs.torchrl_env import HumanoidWbcTorchEnv
+
+from . import checkpoint as ckpt
+from .config import TrainConfig
+from .hooks import AdvantageHook, MinibatchIterator, ReturnScale, StatelessHook, TrainingStats
+from .run_logger import RunLogger
+from .mappo import DualPPOLoss, make_gae
+from .policy import DualPolicy, build_policy, memory_primer
+
+
+def make_env(cfg: TrainConfig, num_worlds: int | None = None, seed: int | None = None) -> TransformedEnv:
+    """The batched env of a config, with the transformer-memory primer."""
+    base = HumanoidWbcTorchEnv(cfg.run.robot, cfg.run.mode, num_worlds or cfg.run.num_worlds,
+                               device=cfg.run.device, seed=cfg.run.seed if seed is None else seed,
+                               **cfg.task)
+    return TransformedEnv(base, memory_primer(base, cfg.model))
+
+
+def run_name(cfg: TrainConfig) -> str:
+    return cfg.run.name or f"{cfg.run.robot}-{cfg.run.mode}-{cfg.preset}-s{cfg.run.seed}"
+
+
+class Checkpointer(StatelessHook):
+    """``post_steps``: save every ``every`` frames and after the last batch.
+
+    (Not at ``shutdown``: by then the trainer has shut the collector down.)"""
+
+    def __init__(self, run: "MappoRun", every: int):
+        self.run, self.every = run, every
+        self._last = run.trainer.collected_frames
+
+    def __call__(self):
+        frames = self.run.trainer.collected_frames
+        if frames - self._last >= self.every or frames >= self.run.trainer.total_frames:
+            self._last = frames
+            self.run.save_checkpoint()
+
+    def register(self, trainer, name: str = "checkpointer"):
+        trainer.register_op("post_steps", self)
+
+
+class MappoRun:
+    """One training run: build with a config, ``train()``, optionally ``resume()`` first."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path | None = None, progress_bar: bool = True):
+        self.cfg = cfg
+        torch.manual_seed(cfg.run.seed)
+        torch.set_num_threads(cfg.run.torch_threads)
+        self.dir = Path(run_dir) if run_dir is not None else Path(cfg.run.run_dir) / run_name(cfg)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.checkpoint_path = self.dir / "checkpoints" / "last.pt"
+        (self.dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+
+        self.env = make_env(cfg)
+        self.policy: DualPolicy = build_policy(self.env, cfg.model)
+        self.policy.critic.to(cfg.run.device)
+        for module in (self.policy.upper, self.policy.lower):
+            module.to(cfg.run.device)
+        ppo = cfg.ppo
+        if ppo.frames_per_batch % cfg.run.num_worlds:
+            raise ValueError(f"ppo.frames_per_batch ({ppo.frames_per_batch}) must be a multiple of "
+                             f"run.num_worlds ({cfg.run.num_worlds})")
+        self.collector = Collector(self.env, TensorDictSequential(self.policy.upper, self.policy.lower),
+                                   frames_per_batch=ppo.frames_per_batch, total_frames=cfg.run.total_frames,
+                                   device=cfg.run.device, auto_register_policy_transforms=False)
+        self.loss = DualPPOLoss(self.policy, ppo)
+        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=ppo.lr, betas=tuple(ppo.betas))
+        self.logger = RunLogger(self.dir)
+        self.trainer = Trainer(collector=self.collector, total_frames=cfg.run.total_frames, frame_skip=1,
+                               optim_steps_per_batch=ppo.num_minibatches, loss_module=self.loss,
+                               optimizer=self.optimizer,
+                               optimization_stepper=DefaultOptimizationStepper(),
+                               logger=self.logger, clip_grad_norm=True,
+                               clip_norm=ppo.max_grad_norm, progress_bar=progress_bar,
+                               log_interval=ppo.frames_per_batch - 1, num_epochs=ppo.num_epochs,
+                               save_trainer_interval=10**18)
+        scale = ReturnScale(ppo.gamma, cfg.run.num_worlds)
+        self.hooks = {
+            "return_scale": scale,
+            "advantage": AdvantageHook(make_gae(self.policy, ppo), scale),
+            "minibatches": MinibatchIterator(ppo.num_minibatches, seed=cfg.run.seed),
+            "training_stats": TrainingStats(),
+            "checkpointer": Checkpointer(self, cfg.run.checkpoint_every_frames),
+        }
+        for name, hook in self.hooks.items():
+            hook.register(self.trainer, name=name)
+
+    # ------------------------------------------------------------------------------ hooks API
+    def register_hook(self, name: str, hook: TrainerHookBase) -> None:
+        """Add behaviour to the loop (curriculum stages, distillation); saved in checkpoints."""
+        if name in self.hooks:
+            raise ValueError(f"a hook named {name!r} is already registered")
+        self.hooks[name] = hook
+        hook.register(self.trainer, name=name)
+
+    # ----------------------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict:
+        c = self.collector
+        return {
+            "config": self.cfg.to_dict(),
+            "modules": {k: m.state_dict() for k, m in self.policy.modules().items()},
+            "optimizer": self.optimizer.state_dict(),
+            "trainer": {"collected_frames": self.trainer.collected_frames,
+                        "optim_count": self.trainer._optim_count},
+            "collector": {"frames": c._frames, "iter": c._iter, "carrier": c._carrier.clone()},
+            "env": self.env.base_env.task.state_dict(),
+            "hooks": {k: h.state_dict() for k, h in self.hooks.items()},
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def save_checkpoint(self) -> Path:
+        ckpt.atomic_save(self.state_dict(), self.checkpoint_path)
+        return self.checkpoint_path
+
+    def resume(self, path: str | Path | None = None) -> None:
+        """Continue from a checkpoint (default: this run's last one) exactly where it stopped."""
+        state = ckpt.load(path or self.checkpoint_path)
+        if state["config"] != self.cfg.to_dict():
+            raise ValueError("the checkpoint was written with a different config; resume with the "
+                             "run's own config.json (jaeger-marl train --resume RUN_DIR)")
+        for name, module in self.policy.modules().items():
+            module.load_state_dict(state["modules"][name])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.trainer.collected_frames = state["trainer"]["collected_frames"]
+        self.trainer._optim_count = state["trainer"]["optim_count"]
+        c = self.collector
+        c._frames, c._iter = state["collector"]["frames"], state["collector"]["iter"]
+        c._carrier.update_(state["collector"]["carrier"])
+        self.env.base_env.task.load_state_dict(state["env"])
+        for name, hook_state in state["hooks"].items():
+            self.hooks[name].load_state_dict(hook_state)
+        self.hooks["checkpointer"]._last = self.trainer.collected_frames
+        torch.set_rng_state(state["torch_rng"])
+        self.logger.truncate_after(self.trainer.collected_frames)
+
+    def train(self) -> None:
+        self.trainer.train()
+
+    def close(self) -> None:
+        self.collector.shutdown()
+        self.logger.close()
