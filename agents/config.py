@@ -103,7 +103,7 @@ def apply(cfg: TrainConfig, data: dict[str, Any], prefix: str = "") -> None:
     for key, value in data.items():
         path = f"{prefix}{key}"
         if key not in valid:
-            raise KeyError(f"unknown config key {path!r}; valid keys here: {sorted(valid)}")
+            raise ValueError(f"unknown config key {path!r}; valid keys here: {sorted(valid)}")
         current = getattr(cfg, key)
         if is_dataclass(current):
             if not isinstance(value, dict):

@@ -117,8 +117,11 @@ class MinibatchIterator(TrainerHookBase):
 class TrainingStats(StatelessHook):
     """``pre_steps_log``: finished episodes' return and length, each reward term, frames/s."""
 
+    PROGRESS_KEYS = ("episode_return", "episode_length", "fps")
+
     def __init__(self):
         self._last_time = None
+        self._progress: dict = {}
 
     def __call__(self, batch: TensorDictBase) -> dict:
         now = time.perf_counter()
@@ -136,7 +139,13 @@ class TrainingStats(StatelessHook):
             if key not in ("episode_return", "episode_length"):
                 stats[f"reward/{key}"] = info[key].mean().item()
         stats["done_fraction"] = done.float().mean().item()
+        self._progress = {k: round(stats[k], 1) for k in self.PROGRESS_KEYS if k in stats}
         return stats
+
+    def progress(self, batch: TensorDictBase) -> dict:
+        """The few numbers shown on the progress bar (the trainer logs them only once)."""
+        return {**self._progress, "log_pbar": True}
 
     def register(self, trainer, name: str = "training_stats"):
         trainer.register_op("pre_steps_log", self)
+        trainer.register_op("pre_steps_log", self.progress)

@@ -55,6 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--randomize", action="store_true", help="paper's domain randomisation")
     sim.add_argument("--seed", type=int, default=0)
     sim.set_defaults(func=_simulate)
+
+    from .agents.cli import add_commands as add_learning_commands
+
+    add_learning_commands(sub)
     return parser
 
 

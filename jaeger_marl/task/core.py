@@ -37,6 +37,9 @@ from .procedural import procedural_library
 from .rewards import active_terms
 
 
+CLOCK_TOLERANCE = 1e-9  # s; far above the rounding of summed policy steps, far below a step
+
+
 @lru_cache(maxsize=8)
 def _default_library(robot_name: str, num_clips: int) -> MotionLibrary:
     return procedural_library(get_robot(robot_name), num_clips)
@@ -248,8 +251,8 @@ class WbcTask:
         self._update_feet()
         self._write_observation(everyone)
         self._push_history()
-        self._compute_reward()
         self._compute_done()
+        self._compute_reward()
 
     def _advance_commands(self) -> None:
         lib, cfg = self.library, self.config
@@ -337,7 +340,9 @@ class WbcTask:
         np.logical_or(tilted | low, sim.diverged, out=self.terminated)
         self.truncated[:] = (self.steps >= self.max_steps) & ~self.terminated
         if cfg.mode == "pose":
-            clip_over = self.clip_time >= self.library.duration[self.clip]
+            # The clip time is a running sum of dt, so allow for its rounding (0.2 s would
+            # otherwise end after 11 steps of 0.02 s, not 10).
+            clip_over = self.clip_time >= self.library.duration[self.clip] - CLOCK_TOLERANCE
             self.truncated |= clip_over & ~self.terminated
 
     def close(self) -> None:

@@ -15,6 +15,7 @@ depend on the control rate. Where the paper's expression is ambiguous the legged
   scaled to body weight; stumble: any foot with |F_xy| > 5 |F_z|; orientation: legged_gym's
   ||g_xy||^2 of the projected gravity (the paper's row mixes foot forces and root z, ambiguous).
 - action smoothness: ||a_t - 2 a_{t-1} + a_{t-2}||^2 over all joints.
+- alive / termination (not in the paper, off by default): 1 while up / 1 at a fall.
 
 Each term's weighted per-step value is kept in ``task.reward_terms[name]`` for logging.
 """
@@ -124,6 +125,14 @@ def orientation(t: "WbcTask") -> np.ndarray:
     return np.square(t.projected_gravity[:, :2]).sum(axis=1)
 
 
+def alive(t: "WbcTask") -> np.ndarray:
+    return ~t.terminated
+
+
+def termination(t: "WbcTask") -> np.ndarray:
+    return t.terminated & ~t.sim.diverged  # a physics blow-up is not the policy's fall
+
+
 REWARD_TERMS: tuple[RewardTerm, ...] = (
     # Tracking (main text): upper body
     RewardTerm("upper_dof_pos", 20.0, upper_dof_pos),
@@ -147,6 +156,10 @@ REWARD_TERMS: tuple[RewardTerm, ...] = (
     RewardTerm("feet_contact_force", -10.0, feet_contact_force),
     RewardTerm("stumble", -0.00125, stumble),
     RewardTerm("orientation", -200.0, orientation),
+    # Not in the paper (weight 0 = off): unitree_rl_gym's alive bonus and legged_gym's
+    # termination penalty, for short runs where survival must pay from the first iteration.
+    RewardTerm("alive", 0.0, alive),
+    RewardTerm("termination", 0.0, termination),
 )
 
 REWARD_NAMES = tuple(term.name for term in REWARD_TERMS)

@@ -1,0 +1,148 @@
+"""``jaeger-marl train | eval | play``: the learning side of the command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from .config import available_presets
+
+
+def load_policy(checkpoint_path: str | Path):
+    """(config, actor) from a checkpoint; the actor maps an env tensordict to both groups' actions."""
+    from tensordict.nn import TensorDictSequential
+
+    from . import checkpoint as ckpt
+    from .config import TrainConfig
+    from .policy import build_policy
+    from .trainer import make_env
+
+    state = ckpt.load(checkpoint_path)
+    cfg = TrainConfig.from_dict(state["config"])
+    env = make_env(cfg, num_worlds=1)
+    policy = build_policy(env, cfg.model)
+    env.close()
+    for name, module in policy.modules().items():
+        module.load_state_dict(state["modules"][name])
+    return cfg, TensorDictSequential(policy.upper, policy.lower)
+
+
+def compare(cfg, actor, episodes: int, seconds: float, seed: int) -> dict[str, dict[str, float]]:
+    """Evaluation rows for the trained policy and the zero-action baseline, same worlds and seed."""
+    from .evaluate import evaluate
+
+    return {"trained": evaluate(cfg, actor, episodes=episodes, seconds=seconds, seed=seed),
+            "zero-action": evaluate(cfg, None, episodes=episodes, seconds=seconds, seed=seed)}
+
+
+def _train(args: argparse.Namespace) -> int:
+    from .config import TrainConfig, load_config
+    from .evaluate import markdown_table
+    from .plots import learning_curve
+    from .trainer import MappoRun
+
+    if args.resume:
+        run_dir = Path(args.resume)
+        config_path = run_dir / "config.json"
+        if not config_path.is_file():
+            raise FileNotFoundError(f"--resume: no config.json in {run_dir}")
+        cfg = TrainConfig.from_dict(json.loads(config_path.read_text()))
+    else:
+        overrides = [f"run.robot={args.robot}", f"run.mode={args.mode}", *args.set]
+        cfg = load_config(args.preset, overrides)
+        run_dir = Path(args.run_dir) if args.run_dir else None
+    run = MappoRun(cfg, run_dir)
+    if args.resume:
+        run.resume()
+        print(f"resumed {run.dir} at {run.trainer.collected_frames} frames", flush=True)
+    print(f"training {cfg.run.robot} in {cfg.run.mode} mode, preset {cfg.preset!r}, "
+          f"{cfg.run.total_frames:,} frames on {cfg.run.num_worlds} worlds -> {run.dir}", flush=True)
+    run.train()
+    run.close()
+    dt = run.env.base_env.task.dt
+    _, actor = load_policy(run.checkpoint_path)  # the saved actor, exactly what eval/play use
+    rows = compare(cfg, actor, cfg.run.eval_episodes, cfg.run.eval_seconds, seed=cfg.run.seed + 1000)
+    (run.dir / "eval.json").write_text(json.dumps(rows, indent=2))
+    plot = learning_curve(run.dir / "metrics.csv", run.dir / "learning_curve.png", dt,
+                          baseline=rows["zero-action"])
+    print(f"\nevaluation: {cfg.run.eval_episodes} robots x {cfg.run.eval_seconds:g} s, deterministic actions")
+    print(markdown_table(rows))
+    print(f"\nrun directory: {run.dir}\n  checkpoint: {run.checkpoint_path}\n  metrics:    "
+          f"{run.dir / 'metrics.csv'} (and tensorboard/)\n  plot:       {plot}\n  config:     "
+          f"{run.dir / 'config.json'}")
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from .evaluate import markdown_table
+
+    cfg, actor = load_policy(args.checkpoint)
+    rows = compare(cfg, actor, args.episodes, args.seconds, args.seed)
+    print(f"{cfg.run.robot}, {cfg.run.mode} mode: {args.episodes} robots x {args.seconds:g} s")
+    print(markdown_table(rows))
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+def _play(args: argparse.Namespace) -> int:
+    import imageio.v2 as imageio
+    import torch
+    from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+    from jaeger_marl.sim.render import WorldRenderer
+
+    from .trainer import make_env
+
+    cfg, actor = load_policy(args.checkpoint)
+    cfg.task["episode_length_s"] = args.seconds
+    env = make_env(cfg, num_worlds=1, seed=args.seed)
+    task = env.base_env.task
+    renderer = WorldRenderer(task.sim, width=args.width, height=args.height)
+    frames = []
+    td = env.reset()
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(task.max_steps):
+            td = env.step(actor(td))
+            frames.append(renderer.render(0))
+            if task.terminated[0] or task.truncated[0]:
+                break
+            td = step_mdp(td)
+    renderer.close()
+    env.close()
+    out = Path(args.video)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimsave(out, frames, fps=round(1.0 / task.dt))
+    print(f"wrote {len(frames)} frames ({len(frames) * task.dt:.1f} s) to {out}"
+          f"{' (the robot fell)' if task.terminated[0] else ''}")
+    return 0
+
+
+def add_commands(sub) -> None:
+    train = sub.add_parser("train", help="train the dual-level controller with MAPPO")
+    train.add_argument("--robot", default="h1", choices=("h1", "h1_2"))
+    train.add_argument("--mode", default="root", choices=("root", "pose"))
+    train.add_argument("--preset", default="quick", choices=available_presets())
+    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override a config value, e.g. ppo.lr=3e-4 or task.terrain=rough")
+    train.add_argument("--run-dir", help="where to write the run (default runs/<name>)")
+    train.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its last checkpoint")
+    train.set_defaults(func=_train)
+
+    ev = sub.add_parser("eval", help="paper metrics of a checkpoint next to the zero-action policy")
+    ev.add_argument("checkpoint")
+    ev.add_argument("--episodes", type=int, default=32)
+    ev.add_argument("--seconds", type=float, default=10.0)
+    ev.add_argument("--seed", type=int, default=12345)
+    ev.add_argument("--json", help="also write the metrics to this file")
+    ev.set_defaults(func=_eval)
+
+    play = sub.add_parser("play", help="render a checkpoint's policy to a video (headless)")
+    play.add_argument("checkpoint")
+    play.add_argument("--video", default="play.mp4")
+    play.add_argument("--seconds", type=float, default=10.0)
+    play.add_argument("--seed", type=int, default=0)
+    play.add_argument("--width", type=int, default=640)
+    play.add_argument("--height", type=int, default=480)
+    play.set_defaults(func=_play)

@@ -1,0 +1,93 @@
+"""Batched rotation helpers on numpy arrays: matrices, (w, x, y, z) quaternions, Euler angles."""
+
+from __future__ import annotations
+
+import numpy as np
+
+AXES = "xyz"
+
+
+def axis_rotation(axis: str, angle: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations by ``angle`` (...) about the principal axis ``"x"``, ``"y"`` or ``"z"``."""
+    angle = np.asarray(angle, dtype=np.float64)
+    c, s = np.cos(angle), np.sin(angle)
+    i = AXES.index(axis)
+    j, k = (i + 1) % 3, (i + 2) % 3
+    out = np.zeros(angle.shape + (3, 3))
+    out[..., i, i] = 1.0
+    out[..., j, j] = c
+    out[..., k, k] = c
+    out[..., j, k] = -s
+    out[..., k, j] = s
+    return out
+
+
+def euler_to_matrix(order: str, angles: np.ndarray) -> np.ndarray:
+    """Intrinsic rotation R = R_a(angles[..., 0]) R_b(angles[..., 1]) ... for ``order`` = "ab..."."""
+    angles = np.asarray(angles, dtype=np.float64)
+    out = np.broadcast_to(np.eye(3), angles.shape[:-1] + (3, 3)).copy()
+    for k, axis in enumerate(order):
+        out = out @ axis_rotation(axis, angles[..., k])
+    return out
+
+
+def matrix_to_euler(order: str, rot: np.ndarray) -> np.ndarray:
+    """Angles (..., 3) with ``euler_to_matrix(order, angles) == rot`` for three distinct axes.
+
+    Tait-Bryan decomposition; the middle angle lies in [-pi/2, pi/2].
+    """
+    if sorted(order) != list(AXES):
+        raise ValueError(f"Euler order must be a permutation of 'xyz', got {order!r}")
+    i, j, k = (AXES.index(a) for a in order)
+    sign = 1.0 if (j - i) % 3 == 1 else -1.0  # even (cyclic) or odd permutation
+    r = np.asarray(rot, dtype=np.float64)
+    b = np.arcsin(np.clip(sign * r[..., i, k], -1.0, 1.0))
+    a = np.arctan2(-sign * r[..., j, k], r[..., k, k])
+    c = np.arctan2(-sign * r[..., i, j], r[..., i, i])
+    return np.stack([a, b, c], axis=-1)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(..., 4) (w, x, y, z) -> (..., 3, 3)."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def matrix_to_quat(rot: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) -> (..., 4) unit (w, x, y, z) with w >= 0, numerically safe for any rotation."""
+    r = np.asarray(rot, dtype=np.float64)
+    m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
+    # The four candidate (unnormalised) quaternions; pick the best-conditioned one per element.
+    cand = np.stack([
+        np.stack([1 + m00 + m11 + m22, r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0],
+                  r[..., 1, 0] - r[..., 0, 1]], -1),
+        np.stack([r[..., 2, 1] - r[..., 1, 2], 1 + m00 - m11 - m22, r[..., 0, 1] + r[..., 1, 0],
+                  r[..., 0, 2] + r[..., 2, 0]], -1),
+        np.stack([r[..., 0, 2] - r[..., 2, 0], r[..., 0, 1] + r[..., 1, 0], 1 - m00 + m11 - m22,
+                  r[..., 1, 2] + r[..., 2, 1]], -1),
+        np.stack([r[..., 1, 0] - r[..., 0, 1], r[..., 0, 2] + r[..., 2, 0], r[..., 1, 2] + r[..., 2, 1],
+                  1 - m00 - m11 + m22], -1),
+    ], -2)
+    best = np.argmax(np.stack([m00 + m11 + m22, m00, m11, m22], -1), axis=-1)
+    q = np.take_along_axis(cand, best[..., None, None], axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def frame_from_axes(x_hint: np.ndarray, z_axis: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) right-handed frames with columns (x, y, z): z along ``z_axis``, x nearest ``x_hint``."""
+    z = z_axis / np.linalg.norm(z_axis, axis=-1, keepdims=True)
+    x = x_hint - np.sum(x_hint * z, axis=-1, keepdims=True) * z
+    x = x / np.linalg.norm(x, axis=-1, keepdims=True)
+    return np.stack([x, np.cross(z, x), z], axis=-1)
+
+
+def yaw_of(vec_xy: np.ndarray) -> np.ndarray:
+    """Heading angle of planar direction vectors (..., >=2)."""
+    return np.arctan2(vec_xy[..., 1], vec_xy[..., 0])

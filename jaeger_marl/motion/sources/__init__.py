@@ -1,0 +1,54 @@
+"""Human motion sources, each producing a :class:`~jaeger_marl.motion.human.HumanMotion`.
+
+- ``joint_npz``: plain ``.npz`` joint positions (optionally with a name mapping);
+- ``amass``: AMASS SMPL-H / SMPL-X parameter ``.npz`` through ``smplx`` and user model files;
+- ``bvh``: BVH files (CMU, LAFAN1, ...);
+- ``omomo``: the OMOMO ``.pt`` clips of the holosoma-retargeting wheel;
+- ``procedural``: the embedded generator, no file needed.
+
+:func:`load_motion` picks the reader from the file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from ..human import HumanMotion
+
+
+def load_motion(path: str | Path, mapping: Mapping[str, str] | None = None, *,
+                smpl_model_dir: str | Path | None = None, bvh_scale: float | str = "cm",
+                bvh_up_axis: str = "y") -> HumanMotion:
+    """Read any supported file: ``.npz`` (joint positions or AMASS parameters), ``.bvh``, ``.pt``."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"motion file not found: {path}")
+    suffix = path.suffix.lower()
+    if suffix == ".bvh":
+        from .bvh import load_bvh
+
+        return load_bvh(path, mapping, scale=bvh_scale, up_axis=bvh_up_axis)
+    if suffix == ".pt":
+        from .omomo import load_omomo
+
+        return load_omomo(path)
+    if suffix == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                is_amass = "positions" not in data.files and "poses" in data.files
+        except Exception as exc:
+            raise ValueError(f"{path}: not a readable .npz file ({exc})") from exc
+        if not is_amass:
+            from .joint_npz import load_joint_npz
+
+            return load_joint_npz(path, mapping)
+        if smpl_model_dir is None:
+            raise ValueError(f"{path}: is an AMASS parameter file; pass smpl_model_dir (the folder "
+                             f"with smplh/ or smplx/ model files) to read it")
+        from .amass import load_amass
+
+        return load_amass(path, smpl_model_dir)
+    raise ValueError(f"{path}: unsupported motion file type {suffix!r} (use .npz, .bvh or .pt)")

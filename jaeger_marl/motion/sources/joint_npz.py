@@ -1,0 +1,45 @@
+"""Plain joint-position files: ``.npz`` with ``positions`` (T, J, 3), ``fps`` and ``joint_names`` (J,).
+
+Positions are global, metres, z-up. ``joint_names`` are canonical SMPL names, or any names plus a
+``mapping`` {file name: canonical name}; joints the retargeter does not use may be absent.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from ..human import HumanMotion, canonical_motion
+
+FIELDS = ("positions", "fps", "joint_names")
+
+
+def load_joint_npz(path: str | Path, mapping: Mapping[str, str] | None = None) -> HumanMotion:
+    path = Path(path)
+    try:
+        data = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"motion file not found: {path}") from None
+    except Exception as exc:
+        raise ValueError(f"{path}: not a readable .npz file ({exc})") from exc
+    with data:
+        missing = [k for k in FIELDS if k not in data.files]
+        if missing:
+            raise ValueError(f"{path}: missing field(s) {missing}; a joint-position file needs "
+                             f"{list(FIELDS)} (has {data.files})")
+        positions, fps, names = (data[k] for k in FIELDS)
+    if not np.issubdtype(positions.dtype, np.number):
+        raise ValueError(f"{path}: field 'positions' must be numeric, got dtype {positions.dtype}")
+    if np.size(fps) != 1 or not np.issubdtype(np.asarray(fps).dtype, np.number):
+        raise ValueError(f"{path}: field 'fps' must be one number, got {fps!r}")
+    if names.ndim != 1:
+        raise ValueError(f"{path}: field 'joint_names' must be 1-D, got shape {names.shape}")
+    return canonical_motion(path.stem, float(fps), positions, names.tolist(), str(path), mapping)
+
+
+def save_joint_npz(motion: HumanMotion, path: str | Path) -> None:
+    """Write a motion in this format (used by tests and to cache converted datasets)."""
+    np.savez(path, positions=motion.positions, fps=np.float64(motion.fps),
+             joint_names=np.array(motion.joint_names))

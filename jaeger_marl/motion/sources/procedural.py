@@ -1,0 +1,240 @@
+"""Embedded procedural human motion, so retargeting, training and tests run with no dataset.
+
+A canonical 22-joint body (arms hanging, ~1.7 m, proportions close to the SMPL neutral mean) is
+posed by joint rotations that are smooth functions of time and pushed through forward kinematics.
+A clip is a sequence of segments; each segment pairs a lower-body behaviour (idle, walk forward,
+walk sideways, turn on the spot, squat) with an upper-body one (natural swing, arm swings, reach,
+wave). Segments cross-fade over ``BLEND`` seconds so joint angles stay C1 across boundaries.
+The pelvis height is set every frame so the lowest foot point touches z = 0.
+
+Frames are x forward, y left, z up (metres). Angles below are in radians; "flex" moves the far
+end of a segment forward: hip/shoulder flexion, forward spine bend, knee/elbow bend, ankle
+dorsiflexion (toes up).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..human import HumanMotion
+from ..rotations import axis_rotation, euler_to_matrix
+from ..skeleton import BODY_JOINTS, SMPL_PARENTS
+
+BLEND = 0.6  # s of cross-fade between segments
+ANKLE_HEIGHT, TOE_HEIGHT = 0.08, 0.025  # joint centres above the floor when the foot is flat
+
+# Rest offsets of each joint from its parent (arms down), for a 1.7 m body.
+_L_OFFSETS = {
+    "L_Hip": (0.0, 0.075, -0.09), "L_Knee": (0.0, 0.005, -0.39), "L_Ankle": (0.0, 0.0, -0.40),
+    "L_Foot": (0.12, 0.0, -0.055), "L_Collar": (0.0, 0.075, 0.11), "L_Shoulder": (0.0, 0.11, 0.02),
+    "L_Elbow": (0.0, 0.0, -0.27), "L_Wrist": (0.0, 0.0, -0.25),
+}
+_CENTRE_OFFSETS = {
+    "Pelvis": (0.0, 0.0, 0.0), "Spine1": (0.0, 0.0, 0.11), "Spine2": (0.0, 0.0, 0.13),
+    "Spine3": (0.0, 0.0, 0.06), "Neck": (0.0, 0.0, 0.21), "Head": (0.02, 0.0, 0.10),
+}
+
+
+def _rest_offsets() -> np.ndarray:
+    out = np.zeros((len(BODY_JOINTS), 3))
+    for name, off in {**_CENTRE_OFFSETS, **_L_OFFSETS}.items():
+        out[BODY_JOINTS.index(name)] = off
+        if name.startswith("L_"):
+            out[BODY_JOINTS.index("R_" + name[2:])] = (off[0], -off[1], off[2])
+    return out
+
+
+REST_OFFSETS = _rest_offsets()
+LOWER_BEHAVIOURS = ("idle", "walk", "sidestep", "turn", "squat")
+UPPER_BEHAVIOURS = ("natural", "arm_swing", "reach", "wave")
+
+
+@dataclass
+class _Pose:
+    """Per-frame joint angles of one segment: (T, 3) Euler 'zyx' (twist, flex, abduct) per joint."""
+
+    angles: dict
+    root_vel: np.ndarray  # (T, 2) heading-frame velocity, m/s
+    yaw_rate: np.ndarray  # (T,) rad/s
+
+    @classmethod
+    def zeros(cls, t: int) -> "_Pose":
+        return cls({j: np.zeros((t, 3)) for j in BODY_JOINTS}, np.zeros((t, 2)), np.zeros(t))
+
+    def blend(self, other: "_Pose", w: np.ndarray) -> "_Pose":
+        w2 = w[:, None]
+        return _Pose({j: self.angles[j] * (1 - w2) + other.angles[j] * w2 for j in BODY_JOINTS},
+                     self.root_vel * (1 - w2) + other.root_vel * w2,
+                     self.yaw_rate * (1 - w) + other.yaw_rate * w)
+
+
+# Axis signs that turn (twist, flex, abduct) into rotations about (z, y, x) of each joint frame:
+# flexing a downward limb forward is a negative rotation about y; abduction is about +x on the
+# left and -x on the right.
+def _set(pose: _Pose, joint: str, twist=0.0, flex=0.0, abduct=0.0, t=slice(None)) -> None:
+    down = joint not in ("Spine1", "Spine2", "Spine3", "Neck", "Head", "L_Knee", "R_Knee",
+                         "L_Elbow", "R_Elbow")
+    side = -1.0 if joint.startswith("R_") else 1.0
+    a = pose.angles[joint]
+    a[t, 0] += side * np.asarray(twist)
+    a[t, 1] += (-1.0 if down else 1.0) * np.asarray(flex)
+    a[t, 2] += side * np.asarray(abduct)
+
+
+def _lower(kind: str, t: np.ndarray, rng: np.random.Generator) -> _Pose:
+    pose = _Pose.zeros(len(t))
+    if kind == "idle":
+        sway = 0.04 * np.sin(2 * np.pi * rng.uniform(0.15, 0.3) * t + rng.uniform(0, 6.3))
+        for s in ("L", "R"):
+            _set(pose, f"{s}_Hip", abduct=sway * (1 if s == "L" else -1))
+        _set(pose, "Spine1", flex=0.03 * np.sin(2 * np.pi * 0.25 * t))
+        return pose
+    if kind == "squat":
+        freq, depth = rng.uniform(0.2, 0.45), rng.uniform(0.5, 1.2)
+        a = depth * 0.5 * (1 - np.cos(2 * np.pi * freq * t))  # knee half-angle-ish
+        for s in ("L", "R"):
+            _set(pose, f"{s}_Hip", flex=0.8 * a, abduct=0.1 * a)
+            _set(pose, f"{s}_Knee", flex=1.6 * a)
+            _set(pose, f"{s}_Ankle", flex=0.75 * a)  # dorsiflex keeps the foot flat
+        _set(pose, "Spine1", flex=0.35 * a)
+        return pose
+    freq = rng.uniform(0.8, 1.05)  # strides per second
+    phase = 2 * np.pi * freq * t + rng.uniform(0, 2 * np.pi)
+    for s, sgn in (("L", 1.0), ("R", -1.0)):
+        ph = phase if sgn > 0 else phase + np.pi
+        if kind in ("walk", "turn"):
+            amp = rng.uniform(0.3, 0.45) if kind == "walk" else 0.15
+            _set(pose, f"{s}_Hip", flex=amp * np.sin(ph) + 0.1)
+            _set(pose, f"{s}_Knee", flex=0.1 + 0.55 * np.clip(np.sin(ph + 1.2), 0, None))
+            _set(pose, f"{s}_Ankle", flex=-0.15 * np.sin(ph - 0.6))
+        else:  # sidestep: legs open and close
+            _set(pose, f"{s}_Hip", abduct=0.12 * (1 + np.sin(ph)), flex=0.1)
+            _set(pose, f"{s}_Knee", flex=0.15 + 0.3 * np.clip(np.sin(ph + 1.2), 0, None))
+    _set(pose, "Spine1", twist=0.08 * np.sin(phase))
+    if kind == "walk":
+        pose.root_vel[:, 0] = rng.uniform(0.6, 1.4)
+        pose.yaw_rate[:] = rng.uniform(-0.3, 0.3)
+    elif kind == "sidestep":
+        pose.root_vel[:, 1] = rng.choice([-1.0, 1.0]) * rng.uniform(0.2, 0.5)
+    else:
+        pose.yaw_rate[:] = rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.2)
+    for s, sgn in (("L", 1.0), ("R", -1.0)):  # natural counter-swing of the arms
+        _set(pose, f"{s}_Shoulder", flex=-sgn * 0.3 * np.sin(phase), abduct=0.08)
+        _set(pose, f"{s}_Elbow", flex=0.35 + 0.15 * np.sin(phase * sgn))
+    return pose
+
+
+def _smooth_keys(t: np.ndarray, keys: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Smoothstep interpolation through keyframes (K, D) -> (T, D) at jittered, even times."""
+    times = np.linspace(t[0], t[-1], len(keys))
+    times[1:-1] += rng.uniform(-0.3, 0.3, len(keys) - 2) * (times[1] - times[0])
+    seg = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
+    u = (t - times[seg]) / np.maximum(times[seg + 1] - times[seg], 1e-9)
+    u = u * u * (3 - 2 * u)
+    return keys[seg] * (1 - u[:, None]) + keys[seg + 1] * u[:, None]
+
+
+def _upper(kind: str, t: np.ndarray, rng: np.random.Generator, base: _Pose) -> _Pose:
+    """Arm (and spine) angles; ``natural`` keeps whatever the lower behaviour swings."""
+    if kind == "natural":
+        return base
+    pose = _Pose({j: base.angles[j].copy() for j in BODY_JOINTS}, base.root_vel, base.yaw_rate)
+    for s in ("L", "R"):
+        for j in (f"{s}_Shoulder", f"{s}_Elbow", f"{s}_Wrist"):
+            pose.angles[j][:] = 0.0
+    if kind == "arm_swing":
+        freq = rng.uniform(0.3, 1.0)
+        amp = rng.uniform(0.5, 1.6)
+        lag = rng.choice([0.0, np.pi])
+        for s, off in (("L", 0.0), ("R", lag)):
+            ph = 2 * np.pi * freq * t + off
+            _set(pose, f"{s}_Shoulder", flex=amp * np.sin(ph) + 0.3, abduct=0.2 + 0.2 * np.sin(ph / 2))
+            _set(pose, f"{s}_Elbow", flex=0.4 + 0.3 * np.sin(ph + 0.5))
+    elif kind == "reach":
+        n = max(3, int((t[-1] - t[0]) / 1.2))  # a new target every ~1.2 s
+        for s in ("L", "R"):
+            keys = np.column_stack([rng.uniform(-0.5, 2.4, n), rng.uniform(0.0, 1.4, n),
+                                    rng.uniform(-0.6, 0.6, n), rng.uniform(0.0, 1.6, n)])
+            keys[[0, -1]] = (0.2, 0.1, 0.0, 0.3)
+            path = _smooth_keys(t, keys, rng)
+            _set(pose, f"{s}_Shoulder", flex=path[:, 0], abduct=path[:, 1], twist=path[:, 2])
+            _set(pose, f"{s}_Elbow", flex=path[:, 3])
+        bend = _smooth_keys(t, np.r_[0.0, rng.uniform(0.0, 0.9, max(1, n - 2)), 0.0][:, None], rng)[:, 0]
+        for j, share in (("Spine1", 0.4), ("Spine2", 0.35), ("Spine3", 0.25)):
+            _set(pose, j, flex=share * bend)
+    else:  # wave with one hand overhead, the other hanging
+        s = rng.choice(["L", "R"])
+        ph = 2 * np.pi * rng.uniform(1.0, 2.0) * t
+        rise = np.clip(t - t[0], 0, 0.8) / 0.8
+        _set(pose, f"{s}_Shoulder", abduct=rise * (2.2 + 0.1 * np.sin(ph)), flex=rise * 0.3)
+        _set(pose, f"{s}_Elbow", flex=rise * (1.2 + 0.4 * np.sin(ph)))
+        other = "R" if s == "L" else "L"
+        _set(pose, f"{other}_Elbow", flex=0.2)
+    return pose
+
+
+def _forward_kinematics(offsets: np.ndarray, pose: _Pose, fps: float) -> np.ndarray:
+    """(T, 22, 3) global joint positions with the pelvis path integrated from the root velocity."""
+    n = len(pose.yaw_rate)
+    local = {j: euler_to_matrix("zyx", pose.angles[j]) for j in BODY_JOINTS}
+    yaw = np.cumsum(pose.yaw_rate) / fps
+    root_rot = axis_rotation("z", yaw) @ local["Pelvis"]
+    vel_world = np.einsum("tij,tj->ti", axis_rotation("z", yaw)[:, :2, :2], pose.root_vel)
+    root = np.zeros((n, 3))
+    root[:, :2] = np.cumsum(vel_world, axis=0) / fps
+    pos = np.zeros((n, len(BODY_JOINTS), 3))
+    rot = np.zeros((n, len(BODY_JOINTS), 3, 3))
+    pos[:, 0], rot[:, 0] = root, root_rot
+    for j in range(1, len(BODY_JOINTS)):
+        p = SMPL_PARENTS[j]
+        pos[:, j] = pos[:, p] + rot[:, p] @ offsets[j]
+        rot[:, j] = rot[:, p] @ local[BODY_JOINTS[j]]
+    # Ground contact: the lowest of ankles (and toes) sits at its flat-foot height above z = 0.
+    feet = [BODY_JOINTS.index(n) for n in ("L_Ankle", "R_Ankle", "L_Foot", "R_Foot")]
+    clearance = np.array([ANKLE_HEIGHT, ANKLE_HEIGHT, TOE_HEIGHT, TOE_HEIGHT])
+    pos[..., 2] -= (pos[:, feet, 2] - clearance).min(axis=1)[:, None]
+    return pos
+
+
+def procedural_motion(duration: float = 10.0, *, fps: float = 50.0, seed: int = 0,
+                      segment_seconds: tuple[float, float] = (3.0, 7.0), noise: float = 0.0,
+                      lower: tuple[str, ...] = LOWER_BEHAVIOURS,
+                      upper: tuple[str, ...] = UPPER_BEHAVIOURS) -> HumanMotion:
+    """One clip of ``duration`` s: random behaviour segments on a randomly proportioned body.
+
+    ``noise`` adds i.i.d. Gaussian jitter (m) to every joint, like marker noise in mocap.
+    """
+    bad = [b for b in lower if b not in LOWER_BEHAVIOURS] + [b for b in upper if b not in UPPER_BEHAVIOURS]
+    if bad:
+        raise ValueError(f"unknown behaviour(s) {bad}; lower: {LOWER_BEHAVIOURS}, upper: {UPPER_BEHAVIOURS}")
+    if duration <= 0 or fps <= 0 or noise < 0:
+        raise ValueError(f"need duration > 0, fps > 0, noise >= 0; got {duration}, {fps}, {noise}")
+    rng = np.random.default_rng(seed)
+    n = max(2, int(round(duration * fps)))
+    t = np.arange(n) / fps
+    offsets = REST_OFFSETS * rng.uniform(0.9, 1.1) * rng.uniform(0.95, 1.05, (len(BODY_JOINTS), 1))
+    pose, start, names = None, 0.0, []
+    while start < t[-1]:
+        length = rng.uniform(*segment_seconds)
+        kinds = (str(rng.choice(lower)), str(rng.choice(upper)))
+        seg = _upper(kinds[1], t, rng, _lower(kinds[0], t, rng))
+        names.append("+".join(kinds))
+        if pose is None:
+            pose = seg
+        else:
+            w = np.clip((t - start) / BLEND, 0.0, 1.0)
+            pose = pose.blend(seg, w * w * (3 - 2 * w))
+        start += length
+    positions = _forward_kinematics(offsets, pose, fps)
+    if noise > 0:
+        positions = positions + rng.normal(0.0, noise, positions.shape)
+    return HumanMotion(f"procedural_{seed}_{'_'.join(names)}", fps, positions, BODY_JOINTS,
+                       source=f"procedural(seed={seed})")
+
+
+def procedural_dataset(num_clips: int, duration: float = 10.0, *, fps: float = 50.0,
+                       seed: int = 0, noise: float = 0.0) -> list[HumanMotion]:
+    """``num_clips`` clips with seeds ``seed, seed+1, ...`` (disjoint seeds = held-out data)."""
+    return [procedural_motion(duration, fps=fps, seed=seed + k, noise=noise) for k in range(num_clips)]

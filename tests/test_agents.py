@@ -1,0 +1,262 @@
+"""The learning side: networks, transformer-memory invariants, the MAPPO loss, the trainer,
+checkpoints and exact resume, configuration errors, evaluation."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensordict.nn import TensorDictSequential
+from torchrl.envs.utils import step_mdp
+
+from jaeger_marl.agents.config import load_config
+from jaeger_marl.agents.evaluate import ROOT_METRICS, evaluate
+from jaeger_marl.agents.mappo import DualPPOLoss, make_gae, shared_reward
+from jaeger_marl.agents.networks import GatedTransformerXL, LowerActor, MLPActor
+from jaeger_marl.agents.policy import MEMORY, MEMORY_VALID, build_policy
+from jaeger_marl.agents.trainer import MappoRun, make_env
+
+TINY = ["model.embed_dim=16", "model.num_heads=2", "model.hidden_size=16",
+        "model.upper_hidden=[32, 16]", "model.critic_hidden=[32, 16]",
+        "run.num_worlds=4", "ppo.frames_per_batch=64", "run.eval_episodes=2", "run.eval_seconds=0.5"]
+
+
+def tiny_config(*extra: str):
+    return load_config("quick", [*TINY, *extra])
+
+
+# ------------------------------------------------------------------------------- networks
+def test_gtrxl_shapes_and_memory_slide():
+    net = GatedTransformerXL(input_dim=7, embed_dim=12, num_heads=3, num_blocks=2, memory_length=5)
+    token = torch.randn(4, 7)
+    memory = torch.randn(4, 5, 2, 12)
+    valid = torch.tensor([[True] * 5, [False] * 5, [False, False, True, True, True], [True] * 5])
+    out, new_memory, new_valid = net(token, memory, valid)
+    assert out.shape == (4, 12) and new_memory.shape == (4, 5, 2, 12)
+    # the window slides by one: old slots 1.. move to 0.., the newest slot is this step's
+    torch.testing.assert_close(new_memory[:, :4], memory[:, 1:])
+    torch.testing.assert_close(new_memory[:, 4, 0], net.embed(token))
+    assert new_valid[:, -1].all() and torch.equal(new_valid[:, :4], valid[:, 1:])
+
+
+def test_invalid_memory_cannot_influence_output():
+    """Nothing leaks across episodes: memory slots marked invalid are ignored entirely."""
+    torch.manual_seed(0)
+    net = GatedTransformerXL(input_dim=7, embed_dim=12, num_heads=3, num_blocks=2, memory_length=5)
+    token = torch.randn(3, 7)
+    valid = torch.zeros(3, 5, dtype=torch.bool)
+    a = net(token, torch.randn(3, 5, 2, 12), valid)[0]
+    b = net(token, 100 * torch.randn(3, 5, 2, 12), valid)[0]
+    torch.testing.assert_close(a, b)
+    valid[:, -2:] = True  # valid slots do matter
+    assert not torch.allclose(net(token, torch.randn(3, 5, 2, 12), valid)[0],
+                              net(token, torch.randn(3, 5, 2, 12), valid)[0])
+
+
+def test_worlds_do_not_share_memory():
+    torch.manual_seed(0)
+    actor = LowerActor(9, 4, embed_dim=12, num_heads=2, num_blocks=2, memory_length=5,
+                       gru_bias=0.0, hidden_size=8, init_std=0.3)
+    obs = torch.randn(3, 1, 5 * 9)
+    memory, valid = torch.randn(3, 5, 2, 12), torch.ones(3, 5, dtype=torch.bool)
+    loc, scale, mem_out, valid_out = actor(obs, memory, valid)
+    assert loc.shape == (3, 1, 4) and scale.shape == (3, 1, 4)
+    assert mem_out.shape == (3, 5, 2, 12) and valid_out.shape == (3, 5)
+    memory2 = memory.clone()
+    memory2[1] = 3 * torch.randn(5, 2, 12)  # perturb world 1 only (a constant shift would be normalised away)
+    loc2 = actor(obs, memory2, valid)[0]
+    torch.testing.assert_close(loc2[[0, 2]], loc[[0, 2]])
+    assert not torch.allclose(loc2[1], loc[1])
+
+
+def test_mlp_actor_shapes_and_initial_std():
+    actor = MLPActor(30, 9, [32, 16, 8], init_std=0.2)
+    loc, scale = actor(torch.randn(5, 1, 30))
+    assert loc.shape == (5, 1, 9)
+    torch.testing.assert_close(scale, torch.full((5, 1, 9), 0.2))
+
+
+# ------------------------------------------------------------------ memory through the env
+def test_partial_reset_clears_only_that_worlds_memory():
+    cfg = tiny_config()
+    env = make_env(cfg, num_worlds=3)
+    policy = build_policy(env, cfg.model)
+    actor = TensorDictSequential(policy.upper, policy.lower)
+    td = env.reset()
+    assert not td[MEMORY_VALID].any() and not td[MEMORY].any()
+    for _ in range(3):
+        td = step_mdp(env.step(actor(td)))
+    assert td[MEMORY_VALID][:, -3:].all() and td[MEMORY].abs().sum() > 0
+    before = td[MEMORY].clone()
+    td["_reset"] = torch.tensor([[False], [True], [False]])
+    out = env.reset(td)
+    assert not out[MEMORY_VALID][1].any() and not out[MEMORY][1].any()
+    torch.testing.assert_close(out[MEMORY][[0, 2]], before[[0, 2]])
+    env.close()
+
+
+def test_rollout_and_update_give_the_same_distribution():
+    """The PPO update re-evaluates each stored sample on its stored memory: same log-prob."""
+    cfg = tiny_config()
+    env = make_env(cfg)
+    policy = build_policy(env, cfg.model)
+    with torch.no_grad():
+        td = env.rollout(16, TensorDictSequential(policy.upper, policy.lower), break_when_any_done=False)
+    flat = td.reshape(-1)
+    stored = flat[("lower", "action_log_prob")].clone()
+    dist = policy.lower.get_dist(flat.clone())
+    torch.testing.assert_close(dist.log_prob(flat[("lower", "action")]), stored, rtol=1e-5, atol=1e-5)
+    env.close()
+
+
+# ---------------------------------------------------------------------------------- loss
+def test_loss_decreases_on_a_fixed_batch():
+    torch.manual_seed(0)
+    cfg = tiny_config()
+    env = make_env(cfg)
+    policy = build_policy(env, cfg.model)
+    with torch.no_grad():
+        batch = env.rollout(32, TensorDictSequential(policy.upper, policy.lower),
+                            break_when_any_done=False)
+    batch = shared_reward(batch)
+    with torch.no_grad():
+        make_gae(policy, cfg.ppo)(batch)
+    loss = DualPPOLoss(policy, cfg.ppo)
+    flat = batch.reshape(-1)
+    out = loss(flat)
+    assert {"loss_objective_upper", "loss_objective_lower", "loss_critic",
+            "loss_entropy_upper", "loss_entropy_lower"} <= set(out.keys())
+    optimizer = torch.optim.Adam(loss.parameters(), lr=3e-3)
+
+    def total():
+        td = loss(flat)
+        return sum(v for k, v in td.items() if k.startswith("loss_"))
+
+    first = total().item()
+    for _ in range(30):
+        optimizer.zero_grad()
+        total().backward()
+        optimizer.step()
+    assert total().item() < first - 0.1 * abs(first)
+    env.close()
+
+
+# ------------------------------------------------------------------------------- trainer
+def test_two_iteration_training_run(tmp_path):
+    cfg = tiny_config("run.total_frames=128")
+    run = MappoRun(cfg, tmp_path / "run", progress_bar=False)
+    before = {k: v.clone() for k, v in run.policy.lower.state_dict().items()}
+    run.train()
+    run.close()
+    assert run.trainer.collected_frames == 128
+    after = run.policy.lower.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in before)
+    rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+    metrics = {line.split(",")[1] for line in rows[1:]}
+    assert {"loss_critic", "kl_approx_lower", "entropy_upper", "reward_per_step",
+            "reward/upper_dof_pos"} <= metrics
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved["model"]["embed_dim"] == 16 and saved["run"]["total_frames"] == 128
+    assert (tmp_path / "run" / "checkpoints" / "last.pt").is_file()
+
+
+def _final_params(run_dir: Path) -> dict:
+    state = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False)
+    return state["modules"]
+
+
+TRAIN_SCRIPT = """
+import sys
+from jaeger_marl.agents.config import load_config
+from jaeger_marl.agents.trainer import MappoRun
+cfg = load_config("quick", sys.argv[2:])
+run = MappoRun(cfg, sys.argv[1], progress_bar=False)
+if (run.dir / "checkpoints" / "last.pt").exists():
+    run.resume()
+run.train()
+run.close()
+"""
+
+
+def test_killed_run_resumes_to_the_same_result(tmp_path):
+    args = [*TINY, "run.total_frames=640", "run.checkpoint_every_frames=64"]
+    script = tmp_path / "train.py"
+    script.write_text(TRAIN_SCRIPT)
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    subprocess.run([sys.executable, str(script), str(tmp_path / "full"), *args], check=True, env=env,
+                   capture_output=True)
+
+    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path / "cut"), *args], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = tmp_path / "cut" / "checkpoints" / "last.pt"
+    deadline = time.time() + 120
+    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    cut_at = torch.load(ckpt, weights_only=False)["trainer"]["collected_frames"]
+    assert 0 < cut_at < 640, "the run must be killed mid-way for this test to mean anything"
+    subprocess.run([sys.executable, str(script), str(tmp_path / "cut"), *args], check=True, env=env,
+                   capture_output=True)
+
+    full, resumed = _final_params(tmp_path / "full"), _final_params(tmp_path / "cut")
+    for module in full:
+        for key in full[module]:
+            torch.testing.assert_close(resumed[module][key], full[module][key], rtol=0, atol=0)
+    frames = [int(line.split(",")[0]) for line in
+              (tmp_path / "cut" / "metrics.csv").read_text().splitlines()[1:]]
+    assert frames == sorted(frames)  # rows after the checkpoint were dropped, not duplicated
+
+
+def test_resume_refuses_a_different_config(tmp_path):
+    run = MappoRun(tiny_config("run.total_frames=64"), tmp_path / "a", progress_bar=False)
+    run.train()
+    run.close()
+    other = MappoRun(tiny_config("run.total_frames=64", "ppo.lr=1e-2"), tmp_path / "a",
+                     progress_bar=False)
+    with pytest.raises(ValueError, match="different config"):
+        other.resume()
+
+
+# -------------------------------------------------------------------------------- config
+def test_wrong_config_key_is_named():
+    with pytest.raises(ValueError, match="ppo.lrr"):
+        load_config("quick", ["ppo.lrr=1e-3"])
+    with pytest.raises(ValueError, match="unknown preset 'nope'"):
+        load_config("nope")
+    with pytest.raises(ValueError, match="run.num_worlds: expected a number"):
+        load_config("quick", ["run.num_worlds=many"])
+
+
+def test_cli_reports_bad_config(capsys):
+    from jaeger_marl.cli import main
+
+    assert main(["train", "--preset", "quick", "--set", "model.embed=3"]) == 2
+    assert "model.embed" in capsys.readouterr().err
+
+
+def test_overrides_reach_the_task():
+    cfg = load_config("quick", ["task.terrain=rough", "task.upper_history=4"])
+    env = make_env(cfg, num_worlds=1)
+    assert env.base_env.task.config.terrain == "rough"
+    assert env.observation_spec["upper", "observation"].shape[-1] == 4 * env.base_env.task.obs_dim
+    env.close()
+
+
+# ------------------------------------------------------------------------------ evaluation
+def test_zero_action_evaluation_is_deterministic_and_bounded():
+    cfg = tiny_config()
+    a = evaluate(cfg, None, episodes=3, seconds=1.0, seed=7)
+    b = evaluate(cfg, None, episodes=3, seconds=1.0, seed=7)
+    assert a == b
+    assert set(ROOT_METRICS) <= set(a)
+    assert 0.0 <= a["survival"] <= 1.0 and 0.0 < a["mean_survival_s"] <= 1.0
+    assert all(np.isfinite(a[k]) and a[k] >= 0 for k in ROOT_METRICS)
