@@ -1,0 +1,127 @@
+"""Training throughput and policy latency, measured against their baselines in one run.
+
+1. End-to-end MAPPO training frames/s (collection + GAE + PPO update, the real trainer) as a ratio
+   to the env-only rate at the same N (the same TorchRL env stepped with random actions, no
+   policy). Target (issue 5): >= 0.4 with the ``cpu`` preset.
+2. Inference latency of the dual policy for one 50 Hz step (upper MLP + one GTrXL token against
+   cached memory), batch 1, one CPU thread. Target: <= 1 ms.
+
+    python benchmarks/training.py [--presets cpu,paper] [--worlds 64] [--batches 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictSequential
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from jaeger_marl.agents.config import load_config
+from jaeger_marl.agents.policy import build_policy
+from jaeger_marl.agents.trainer import MappoRun, make_env
+
+RESULTS = Path(__file__).with_name("results")
+
+
+def env_only_rate(cfg, steps: int) -> float:
+    """Frames/s of the batched env alone, random actions drawn from its spec."""
+    env = make_env(cfg)
+    td = env.reset()
+    for _ in range(5):
+        td = step_mdp(env.step(env.rand_action(td)))
+    start = time.perf_counter()
+    for _ in range(steps):
+        td = step_mdp(env.step(env.rand_action(td)))
+    rate = steps * cfg.run.num_worlds / (time.perf_counter() - start)
+    env.close()
+    return rate
+
+
+def training_rate(cfg, batches: int, tmp: Path) -> float:
+    """Frames/s of the real trainer over ``batches`` batches, after one warm-up batch."""
+    warm = load_config(cfg.preset, [f"run.num_worlds={cfg.run.num_worlds}",
+                                    f"run.total_frames={cfg.ppo.frames_per_batch * (batches + 1)}",
+                                    f"ppo.frames_per_batch={cfg.ppo.frames_per_batch}",
+                                    "run.checkpoint_every_frames=1000000000000"])
+    run = MappoRun(warm, tmp / f"train-{cfg.preset}", progress_bar=False)
+    times = []
+    run.trainer.register_op("post_steps", lambda: times.append(time.perf_counter()))
+    run.train()
+    run.close()
+    return batches * cfg.ppo.frames_per_batch / (times[-1] - times[0])
+
+
+def inference_latency(cfg, repeats: int = 2000) -> float:
+    """Seconds per policy step for one robot (batch 1) on one thread, deterministic actions."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    env = make_env(cfg, num_worlds=1)
+    policy = build_policy(env, cfg.model)
+    actor = TensorDictSequential(policy.upper, policy.lower)
+    td = env.reset()
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(50):
+            actor(td)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            actor(td)
+        latency = (time.perf_counter() - start) / repeats
+    env.close()
+    torch.set_num_threads(threads)
+    return latency
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--presets", default="cpu,paper")
+    parser.add_argument("--worlds", type=int, default=64)
+    parser.add_argument("--batches", type=int, default=6)
+    parser.add_argument("--out", default=str(RESULTS / "training.md"))
+    parser.add_argument("--tmp", default="/tmp/jaeger-training-bench")
+    args = parser.parse_args()
+    cpu = subprocess.run(["sh", "-c", "grep -m1 'model name' /proc/cpuinfo | cut -d: -f2"],
+                         capture_output=True, text=True).stdout.strip() or platform.processor()
+    rows = []
+    for preset in args.presets.split(","):
+        cfg = load_config(preset, [f"run.num_worlds={args.worlds}",
+                                   f"ppo.frames_per_batch={args.worlds * 48}"])
+        print(f"[{preset}] env-only rate ...", flush=True)
+        env_rate = env_only_rate(cfg, steps=300)
+        print(f"[{preset}] training rate over {args.batches} batches ...", flush=True)
+        train_rate = training_rate(cfg, args.batches, Path(args.tmp))
+        print(f"[{preset}] inference latency ...", flush=True)
+        latency = inference_latency(cfg)
+        rows.append((preset, cfg.model.embed_dim, env_rate, train_rate, train_rate / env_rate, latency))
+        print(f"[{preset}] env {env_rate:,.0f} f/s, train {train_rate:,.0f} f/s "
+              f"(ratio {train_rate / env_rate:.2f}), latency {latency * 1e3:.3f} ms", flush=True)
+    lines = [
+        "# Training throughput and policy latency",
+        "",
+        f"Command: `python {' '.join(sys.argv)}`  ",
+        f"Machine: {cpu}, {torch.get_num_threads()} torch threads available; torch {torch.__version__}; "
+        f"{datetime.date.today()}  ",
+        f"H1, root mode, N = {args.worlds} worlds, frames per batch = 48 x N; the training rate includes "
+        "collection, GAE and the PPO update (2 epochs x 4 minibatches).",
+        "",
+        "| preset | GTrXL width | env-only frames/s | training frames/s | ratio (target >= 0.4) | "
+        "policy step, batch 1, 1 thread (target <= 1 ms) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for preset, width, env_rate, train_rate, ratio, latency in rows:
+        lines.append(f"| {preset} | {width} | {env_rate:,.0f} | {train_rate:,.0f} | {ratio:.2f} | "
+                     f"{latency * 1e3:.3f} ms |")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

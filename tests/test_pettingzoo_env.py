@@ -1,0 +1,368 @@
+"""The PettingZoo front-end: PettingZoo's own API tests, spaces, shared episode end, infos, input
+checking, rendering, and interop (TorchRL's PettingZooWrapper, SuperSuit vector envs, pickling)."""
+
+from __future__ import annotations
+
+import warnings
+
+import cloudpickle
+import gymnasium
+import mujoco
+import numpy as np
+import pytest
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, state_test
+from pettingzoo.test.render_test import collect_render_results
+
+import jaeger_marl
+from jaeger_marl.envs import humanoid_wbc_v0
+
+ACT_DIM = {"h1": {"upper": 9, "lower": 10}, "h1_2": {"upper": 9, "lower": 12}}
+OBS_DIM = {"h1": 87, "h1_2": 95}
+COMBOS = [("h1", "root"), ("h1", "pose"), ("h1_2", "root"), ("h1_2", "pose")]
+
+
+@pytest.fixture
+def make():
+    """Builds short-episode envs and closes them afterwards."""
+    made = []
+
+    def factory(robot="h1", mode="root", **config):
+        config.setdefault("episode_length_s", 1.0)
+        made.append(humanoid_wbc_v0.parallel_env(robot, mode, **config))
+        return made[-1]
+
+    yield factory
+    for env in made:
+        env.close()
+
+
+def zero_actions(env) -> dict[str, np.ndarray]:
+    return {a: np.zeros(env.action_space(a).shape, np.float32) for a in env.possible_agents}
+
+
+def sample_actions(env, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    return {a: rng.uniform(-1, 1, env.action_space(a).shape).astype(np.float32) for a in env.possible_agents}
+
+
+# --------------------------------------------------------------------------- PettingZoo's tests
+@pytest.mark.parametrize("robot,mode", COMBOS)
+def test_parallel_api(make, robot, mode):
+    parallel_api_test(make(robot, mode), num_cycles=120)
+
+
+@pytest.mark.parametrize("robot,mode", [("h1", "root"), ("h1_2", "pose")])
+def test_aec_api(robot, mode):
+    env = humanoid_wbc_v0.env(robot=robot, mode=mode, episode_length_s=1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # agent naming, infinite bounds, different sizes: by design
+        api_test(env, num_cycles=60)
+    env.close()
+
+
+def test_parallel_seed():
+    parallel_seed_test(lambda: humanoid_wbc_v0.parallel_env("h1", episode_length_s=1.0), num_cycles=60)
+
+
+def test_different_seeds_differ(make):
+    a, b = make(), make()
+    obs_a, _ = a.reset(seed=1)
+    obs_b, _ = b.reset(seed=2)
+    rng = np.random.default_rng(0)
+    actions = sample_actions(a, rng)
+    obs_a, *_ = a.step(actions)
+    obs_b, *_ = b.step(actions)
+    assert not np.array_equal(obs_a["lower"], obs_b["lower"])
+
+
+@pytest.mark.parametrize("robot,mode", [("h1", "root"), ("h1_2", "pose")])
+def test_state(make, robot, mode):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        state_test(humanoid_wbc_v0.env(robot=robot, mode=mode, episode_length_s=1.0),
+                   make(robot, mode), num_cycles=30)
+    env = make(robot, mode)
+    env.reset(seed=3)
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        env.step(sample_actions(env, rng))
+        state = env.state()
+        assert env.state_space.contains(state)
+        assert state.shape == (env.task.state_dim,) and state.dtype == np.float32
+        np.testing.assert_array_equal(state[:OBS_DIM[robot]], env.task.step_obs[0])
+    state[:] = 0.0  # a copy: callers cannot corrupt the env
+    assert np.abs(env.state()).max() > 0
+
+
+@pytest.mark.parametrize("parallel,robot,mode", [(True, "h1", "root"), (True, "h1_2", "pose"),
+                                                  (False, "h1", "root")])
+def test_render_rgb_array(parallel, robot, mode):
+    if parallel:
+        env = humanoid_wbc_v0.parallel_env(robot, mode, render_mode="rgb_array", episode_length_s=1.0)
+        env.reset(seed=0)
+        frames = [env.render()]
+        rng = np.random.default_rng(0)
+        for _ in range(10):
+            env.step(sample_actions(env, rng))
+        frames.append(env.render())
+    else:
+        env = humanoid_wbc_v0.env(robot=robot, mode=mode, render_mode="rgb_array", episode_length_s=1.0)
+        frames = collect_render_results(env)
+    try:
+        for frame in frames:
+            assert isinstance(frame, np.ndarray) and frame.dtype == np.uint8
+            assert frame.ndim == 3 and frame.shape[2] == 3 and frame.shape[0] > 100 and frame.shape[1] > 100
+            assert frame.std() > 5.0  # a scene, not a blank image
+            assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 50
+        if parallel:
+            assert not np.array_equal(frames[0], frames[-1])  # the robot moved
+    finally:
+        env.close()
+
+
+def test_render_without_mode_returns_none(make):
+    env = make()
+    env.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert env.render() is None
+
+
+def test_bad_render_mode_rejected():
+    with pytest.raises(ValueError, match="render_mode"):
+        humanoid_wbc_v0.parallel_env("h1", render_mode="ascii")
+
+
+# ------------------------------------------------------------------------------ spaces, attributes
+@pytest.mark.parametrize("robot", ["h1", "h1_2"])
+def test_agents_and_spaces(make, robot):
+    env = make(robot)
+    assert env.possible_agents == ["upper", "lower"]
+    assert env.agents == []
+    obs, infos = env.reset(seed=0)
+    assert env.agents == ["upper", "lower"] and set(obs) == set(infos) == {"upper", "lower"}
+    d = OBS_DIM[robot]
+    assert env.observation_space("lower").shape == (15 * d,)
+    assert env.observation_space("upper").shape == (3 * d,)
+    task = env.task
+    for agent in env.possible_agents:
+        space = env.action_space(agent)
+        idx = env.groups[agent]
+        assert isinstance(space, gymnasium.spaces.Box) and space.dtype == np.float32
+        assert space.shape == (ACT_DIM[robot][agent],) == idx.shape
+        assert space.low.shape == space.high.shape == space.shape
+        np.testing.assert_array_equal(space.low, task.action_low[idx])
+        np.testing.assert_array_equal(space.high, task.action_high[idx])
+        assert (space.low >= -1).all() and (space.high <= 1).all() and (space.low < space.high).all()
+        assert env.observation_space(agent).contains(obs[agent])
+        assert env.action_space(agent) is space and env.observation_space(agent) is env.observation_space(agent)
+    assert env.state_space.shape == (task.state_dim,)
+
+
+@pytest.mark.parametrize("robot", ["h1", "h1_2"])
+def test_exposed_robot_description(make, robot):
+    env = make(robot)
+    assert isinstance(env.model, mujoco.MjModel)
+    assert env.model.nu == len(env.joint_names)
+    names = list(env.joint_names)
+    upper, lower = env.groups["upper"], env.groups["lower"]
+    assert sorted(np.concatenate([upper, lower]).tolist()) == list(range(len(names)))
+    assert all("hip" in names[i] or "knee" in names[i] or "ankle" in names[i] for i in lower)
+    assert not any("knee" in names[i] or "ankle" in names[i] for i in upper)
+    assert env.default_pose.shape == (len(names),)
+    env.reset(seed=0)
+    np.testing.assert_allclose(env.task.sim.joint_pos[0], env.default_pose)
+
+
+def test_history_config_changes_spaces(make):
+    env = make(lower_history=5, upper_history=2)
+    assert env.observation_space("lower").shape == (5 * 87,)
+    assert env.observation_space("upper").shape == (2 * 87,)
+    obs, _ = env.reset(seed=0)
+    assert obs["lower"].shape == (5 * 87,) and obs["upper"].shape == (2 * 87,)
+
+
+def test_package_shortcut():
+    env = jaeger_marl.parallel_env("h1_2", mode="pose", episode_length_s=1.0)
+    try:
+        assert isinstance(env, humanoid_wbc_v0.HumanoidWbcParallelEnv)
+        assert env.task.config.mode == "pose" and env.task.robot.name == "h1_2"
+        obs, _ = env.reset(seed=0)
+        assert obs["lower"].shape == (15 * 95,)
+    finally:
+        env.close()
+
+
+# ----------------------------------------------------------------------- stepping, shared end, infos
+def test_observations_are_the_task_windows(make):
+    env = make()
+    obs, _ = env.reset(seed=4)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        obs, *_ = env.step(sample_actions(env, rng))
+        np.testing.assert_array_equal(obs["lower"], env.task.lower_obs[0])
+        np.testing.assert_array_equal(obs["upper"], env.task.upper_obs[0])
+        np.testing.assert_array_equal(obs["lower"][-3 * 87:], obs["upper"])
+        assert obs["lower"].dtype == np.float32
+    obs["lower"][:] = 0.0  # a copy, not a view into the task's ring
+    assert np.abs(env.task.lower_obs).max() > 0
+
+
+def test_actions_reach_their_joints(make):
+    env = make()
+    env.reset(seed=0)
+    r = env.task.robot
+    upper = np.linspace(-0.5, 0.5, 9, dtype=np.float32)
+    lower = np.linspace(0.3, -0.3, 10, dtype=np.float32)
+    env.step({"upper": upper, "lower": lower})
+    np.testing.assert_allclose(env.task.actions[0, env.groups["upper"]], upper, rtol=1e-6)
+    np.testing.assert_allclose(env.task.actions[0, env.groups["lower"]], lower, rtol=1e-6)
+    np.testing.assert_allclose(env.task.sim.targets[0], r.default_pose + r.action_scale * env.task.actions[0])
+
+
+@pytest.mark.parametrize("how", ["fall", "time"])
+def test_agents_end_together(make, how):
+    env = make(episode_length_s=4.0 if how == "fall" else 0.3, randomization="off")
+    env.reset(seed=0)
+    for step in range(1, 400):
+        obs, rewards, terms, truncs, infos = env.step(zero_actions(env))
+        assert set(rewards) == set(terms) == set(truncs) == set(infos) == {"upper", "lower"}
+        assert rewards["upper"] == rewards["lower"] == pytest.approx(float(env.task.reward[0]))
+        assert terms["upper"] == terms["lower"] and truncs["upper"] == truncs["lower"]
+        if terms["upper"] or truncs["upper"]:
+            break
+        assert env.agents == ["upper", "lower"]
+    assert env.agents == []
+    if how == "fall":
+        assert terms["upper"] and not truncs["upper"]
+    else:
+        assert truncs["upper"] and not terms["upper"] and step == 15
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(zero_actions(env))
+    env.reset()
+    assert env.agents == ["upper", "lower"]
+
+
+def test_infos_numeric_and_stable(make):
+    env = make(mode="pose")
+    _, infos = env.reset(seed=0)
+    keys = set(infos["upper"])
+    assert keys == set(infos["lower"])
+    assert {"diverged", "episode_step"} <= keys
+    assert {f"reward/{name}" for name in env.task.reward_terms} <= keys
+    assert all(v == 0.0 for k, v in infos["upper"].items() if k.startswith("reward/"))
+    rng = np.random.default_rng(1)
+    for step in range(1, 6):
+        _, rewards, _, _, infos = env.step(sample_actions(env, rng))
+        for agent in ("upper", "lower"):
+            assert set(infos[agent]) == keys
+            assert all(isinstance(v, float) and np.isfinite(v) for v in infos[agent].values())
+        assert infos["upper"]["episode_step"] == step
+        total = sum(v for k, v in infos["upper"].items() if k.startswith("reward/"))
+        assert total == pytest.approx(rewards["upper"], rel=1e-9, abs=1e-12)
+    infos["upper"]["episode_step"] = -1.0  # each agent gets its own dict
+    assert infos["lower"]["episode_step"] == 5
+
+
+@pytest.mark.parametrize("problem,agent,match", [
+    ("missing", "lower", "'lower'"),
+    ("shape", "upper", "'upper'.*shape"),
+    ("nan", "lower", "'lower'.*NaN"),
+    ("inf", "upper", "'upper'.*inf"),
+])
+def test_bad_actions_name_the_agent(make, problem, agent, match):
+    env = make()
+    env.reset(seed=0)
+    actions = zero_actions(env)
+    if problem == "missing":
+        del actions[agent]
+    elif problem == "shape":
+        actions[agent] = np.zeros(actions[agent].size + 1)
+    else:
+        actions[agent][2] = np.nan if problem == "nan" else np.inf
+    with pytest.raises(ValueError, match=match):
+        env.step(actions)
+    assert env.task.steps[0] == 0
+
+
+def test_unknown_option_rejected():
+    with pytest.raises(TypeError, match="episode_lenght"):
+        humanoid_wbc_v0.parallel_env("h1", episode_lenght=3.0)
+    with pytest.raises(ValueError, match="mode"):
+        humanoid_wbc_v0.parallel_env("h1", mode="dance")
+    with pytest.raises(ValueError, match="robot"):
+        humanoid_wbc_v0.parallel_env("h3")
+
+
+def test_pickled_copy_continues_identically(make):
+    """Vector-env wrappers copy envs by pickling; the copy must be independent and exact."""
+    env = make()
+    env.reset(seed=5)
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        env.step(sample_actions(env, rng))
+    copy = cloudpickle.loads(cloudpickle.dumps(env))
+    try:
+        for _ in range(5):
+            actions = sample_actions(env, rng)
+            a, ra, *_ = env.step(actions)
+            b, rb, *_ = copy.step(actions)
+            np.testing.assert_array_equal(a["lower"], b["lower"])
+            assert ra == rb
+        # The copy's state views still follow its own physics state.
+        np.testing.assert_array_equal(copy.task.sim.base_pos, copy.task.sim.qpos[:, :3])
+        assert np.shares_memory(copy.task.sim.qpos, copy.task.sim.physics_state)
+        assert not np.shares_memory(copy.task.sim.qpos, env.task.sim.qpos)
+    finally:
+        copy.close()
+
+
+# ----------------------------------------------------------------------------------- interop
+def test_torchrl_pettingzoo_wrapper():
+    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+    from torchrl.envs.utils import check_env_specs
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # TorchRL's note on the tested PettingZoo version
+        env = PettingZooWrapper(humanoid_wbc_v0.parallel_env("h1", episode_length_s=1.0), return_state=True)
+    check_env_specs(env)
+    td = env.rollout(8)
+    assert td.batch_size == (8,)
+    assert td["upper", "observation"].shape == (8, 1, 3 * 87)
+    assert td["lower", "observation"].shape == (8, 1, 15 * 87)
+    assert td["upper", "action"].shape == (8, 1, 9)
+    assert td["lower", "action"].shape == (8, 1, 10)
+    assert td["state"].shape == td["next", "state"].shape == (8, 159)
+    assert td["next", "upper", "reward"].shape == (8, 1, 1)
+    np.testing.assert_array_equal(td["next", "upper", "reward"].numpy(), td["next", "lower", "reward"].numpy())
+    assert td["next", "done"].shape == (8, 1)
+    env.close()
+
+
+def test_supersuit_vector_env():
+    import supersuit as ss
+
+    env = humanoid_wbc_v0.parallel_env("h1", episode_length_s=0.2)
+    env = ss.pad_action_space_v0(ss.pad_observations_v0(env))
+    # Padded to the larger agent: lower's observation window and action vector.
+    assert env.observation_space("upper").shape == env.observation_space("lower").shape == (15 * 87,)
+    assert env.action_space("upper").shape == env.action_space("lower").shape == (10,)
+    vec = ss.pettingzoo_env_to_vec_env_v1(env)
+    vec = ss.concat_vec_envs_v1(vec, 2, num_cpus=0, base_class="gymnasium")
+    try:
+        assert vec.num_envs == 4  # 2 copies x 2 agents
+        obs, infos = vec.reset(seed=0)
+        assert obs.shape == (4, 15 * 87) and len(infos) == 4
+        # The upper agent's padded observation: its 3-step window, then zeros.
+        np.testing.assert_array_equal(obs[0, 3 * 87:], 0.0)
+        np.testing.assert_array_equal(obs[0, :3 * 87], obs[1, -3 * 87:])
+        rng = np.random.default_rng(0)
+        ended = np.zeros(4, dtype=bool)
+        for _ in range(12):  # past the 10-step episode: the vector env resets by itself
+            obs, rewards, terms, truncs, infos = vec.step(rng.uniform(-1, 1, (4, 10)).astype(np.float32))
+            assert obs.shape == (4, 15 * 87) and obs.dtype == np.float32
+            assert rewards.shape == terms.shape == truncs.shape == (4,) and len(infos) == 4
+            np.testing.assert_array_equal(rewards[0::2], rewards[1::2])  # shared reward
+            ended |= truncs.astype(bool)
+        assert ended.all()
+    finally:
+        vec.close()

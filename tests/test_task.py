@@ -1,0 +1,463 @@
+"""WbcTask: observation layout and history windows, critic state, rewards, commands, references,
+curriculum knobs, terminations and input checking."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from jaeger_marl.robots import get_robot
+from jaeger_marl.task import MotionLibrary, TaskConfig, WbcTask, procedural_library
+from jaeger_marl.task.rewards import REWARD_TERMS
+
+WEIGHTS = {term.name: term.weight for term in REWARD_TERMS}
+OBS_DIM = {"h1": 87, "h1_2": 95}
+
+
+@pytest.fixture
+def tasks():
+    """Builds tasks (short episodes, seeded) and closes their thread pools afterwards."""
+    made = []
+
+    def factory(robot="h1", n=1, seed=0, library=None, **config):
+        config.setdefault("episode_length_s", 2.0)
+        made.append(WbcTask(robot, n, TaskConfig(**config), seed=seed, library=library))
+        return made[-1]
+
+    yield factory
+    for task in made:
+        task.close()
+
+
+def blocks(task: WbcTask, obs: np.ndarray) -> dict[str, np.ndarray]:
+    """The named slices of a per-step observation (last axis)."""
+    d = task.robot.num_dof
+    return {"ang_vel": obs[..., 0:3], "gravity": obs[..., 3:6], "command": obs[..., 6:11],
+            "dof_pos": obs[..., 11:11 + d], "dof_vel": obs[..., 11 + d:11 + 2 * d],
+            "actions": obs[..., 11 + 2 * d:11 + 3 * d], "ref": obs[..., 11 + 3 * d:11 + 4 * d]}
+
+
+def random_actions(task: WbcTask, rng: np.random.Generator, scale: float = 0.3) -> np.ndarray:
+    return rng.uniform(-scale, scale, (task.num_worlds, task.robot.num_dof))
+
+
+def rollout(task: WbcTask, steps: int, seed: int = 1, scale: float = 0.3) -> list[np.ndarray]:
+    """Steps with seeded random actions; returns the per-step observations seen."""
+    rng = np.random.default_rng(seed)
+    seen = []
+    for _ in range(steps):
+        task.step(random_actions(task, rng, scale))
+        seen.append(task.step_obs.copy())
+    return seen
+
+
+def quat_from_roll_pitch(roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
+    """(w, x, y, z) of R = Ry(pitch) Rx(roll): z-y-x Euler angles (roll, pitch, 0)."""
+    cr, sr, cp, sp = np.cos(roll / 2), np.sin(roll / 2), np.cos(pitch / 2), np.sin(pitch / 2)
+    return np.stack([cp * cr, cp * sr, sp * cr, -sp * sr], axis=1)
+
+
+def tilted_library(robot_name: str, roll_end: float, pitch_end: float) -> MotionLibrary:
+    """A procedural library whose root rolls and pitches linearly from 0 to the given angles."""
+    robot = get_robot(robot_name)
+    base = procedural_library(robot, 2, duration=3.0, seed=4)
+    clips = []
+    for clip in base.clips:
+        s = np.linspace(0.0, 1.0, len(clip.dof_pos))
+        clips.append(dataclasses.replace(clip, root_quat=quat_from_roll_pitch(roll_end * s, pitch_end * s)))
+    return MotionLibrary(robot.name, robot.joint_names, clips)
+
+
+# ------------------------------------------------------------------------------ sizes, windows
+@pytest.mark.parametrize("robot", ["h1", "h1_2"])
+def test_observation_and_window_sizes(tasks, robot):
+    task = tasks(robot, n=2)
+    d = OBS_DIM[robot]
+    assert task.obs_dim == d == 11 + 4 * task.robot.num_dof
+    assert task.step_obs.shape == (2, d)
+    assert task.lower_obs.shape == (2, 15 * d)
+    assert task.upper_obs.shape == (2, 3 * d)
+    assert task.lower_obs.dtype == task.upper_obs.dtype == np.float32
+    assert task.state.shape == (2, task.state_dim)
+    assert task.state_dim > d
+
+
+def test_history_lengths_configurable(tasks):
+    task = tasks(lower_history=4, upper_history=2)
+    assert task.lower_obs.shape == (1, 4 * 87)
+    assert task.upper_obs.shape == (1, 2 * 87)
+    seen = rollout(task, 6)
+    np.testing.assert_array_equal(task.lower_obs.reshape(4, 87), np.concatenate(seen[-4:]))
+    np.testing.assert_array_equal(task.upper_obs.reshape(2, 87), np.concatenate(seen[-2:]))
+
+
+def test_upper_history_may_exceed_lower(tasks):
+    task = tasks(lower_history=2, upper_history=5)
+    seen = rollout(task, 7)
+    np.testing.assert_array_equal(task.upper_obs.reshape(5, 87), np.concatenate(seen[-5:]))
+    np.testing.assert_array_equal(task.lower_obs.reshape(2, 87), np.concatenate(seen[-2:]))
+
+
+@pytest.mark.parametrize("bad", [{"lower_history": 0}, {"upper_history": -1}])
+def test_history_must_be_positive(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        TaskConfig(**bad)
+
+
+def test_windows_are_shift_registers_over_the_same_observation(tasks):
+    """Both windows end with the latest per-step observation; the lower window's last 3 steps are
+    the upper window; older steps are the earlier observations, oldest first, padded at the start
+    with the episode's first observation. 20 steps: more than the history, so the ring wraps."""
+    task = tasks(n=2)
+    d = task.obs_dim
+    history = [task.step_obs.copy()] * 15
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        task.step(random_actions(task, rng))
+        history.append(task.step_obs.copy())
+        lower = task.lower_obs.reshape(2, 15, d)
+        np.testing.assert_array_equal(lower, np.stack(history[-15:], axis=1))
+        np.testing.assert_array_equal(lower[:, -1], task.step_obs)
+        np.testing.assert_array_equal(task.upper_obs.reshape(2, 3, d)[:, -1], task.step_obs)
+        np.testing.assert_array_equal(task.lower_obs[:, -3 * d:], task.upper_obs)
+    assert not np.array_equal(history[-1], history[-2])
+
+
+def test_reset_history_is_first_observation_repeated(tasks):
+    task = tasks(n=3)
+    d = task.obs_dim
+    for window, steps in ((task.lower_obs, 15), (task.upper_obs, 3)):
+        rows = window.reshape(3, steps, d)
+        np.testing.assert_array_equal(rows, np.broadcast_to(task.step_obs[:, None], rows.shape))
+
+
+def test_partial_reset_does_not_leak_across_episodes_or_worlds(tasks):
+    task = tasks(n=3)
+    control = tasks(n=3)  # same seed, never reset: the other worlds must evolve exactly like it
+    rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
+    for _ in range(12):
+        task.step(random_actions(task, rng_a))
+        control.step(random_actions(control, rng_b))
+    d = task.obs_dim
+    lower_before, upper_before = task.lower_obs.copy(), task.upper_obs.copy()
+    assert not np.all(lower_before[1].reshape(15, d) == lower_before[1, :d])  # it has a history
+
+    assert list(task.reset([1])) == [1]
+    np.testing.assert_array_equal(task.lower_obs[[0, 2]], lower_before[[0, 2]])
+    np.testing.assert_array_equal(task.upper_obs[[0, 2]], upper_before[[0, 2]])
+    reset_obs = task.step_obs[1].copy()
+    np.testing.assert_array_equal(task.lower_obs[1].reshape(15, d), np.tile(reset_obs, (15, 1)))
+    np.testing.assert_array_equal(task.upper_obs[1].reshape(3, d), np.tile(reset_obs, (3, 1)))
+    assert task.steps.tolist() == [12, 0, 12]
+    np.testing.assert_array_equal(task.actions[1], 0.0)
+
+    for k in range(1, 6):
+        actions = random_actions(task, rng_a)
+        task.step(actions)
+        control.step(actions)
+        lower = task.lower_obs.reshape(3, 15, d)
+        # World 1's window: its first observation, then only this episode's steps.
+        np.testing.assert_array_equal(lower[1, :15 - k], np.tile(reset_obs, (15 - k, 1)))
+        # The others are untouched by world 1's reset.
+        np.testing.assert_array_equal(task.lower_obs[[0, 2]], control.lower_obs[[0, 2]])
+        np.testing.assert_array_equal(task.reward[[0, 2]], control.reward[[0, 2]])
+
+
+# ---------------------------------------------------------------------------- observation slices
+@pytest.mark.parametrize("robot", ["h1", "h1_2"])
+def test_root_mode_observation_slices(tasks, robot):
+    task = tasks(robot, n=2, command_resample_s=100.0)
+    cfg, r = task.config, task.robot
+    at_reset = blocks(task, task.step_obs)
+    np.testing.assert_array_equal(at_reset["ang_vel"], 0.0)
+    np.testing.assert_allclose(at_reset["gravity"], [[0.0, 0.0, -1.0]] * 2, atol=1e-6)
+    np.testing.assert_array_equal(at_reset["actions"], 0.0)
+    np.testing.assert_allclose(at_reset["command"][:, 3:], [[0.0, 1.0]] * 2)  # clock at phase 0
+
+    rng = np.random.default_rng(3)
+    for k in range(1, 8):
+        actions = random_actions(task, rng)
+        task.step(actions)
+        o = blocks(task, task.step_obs)
+        np.testing.assert_allclose(o["ang_vel"], task.sim.base_ang_vel * cfg.ang_vel_scale, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(o["gravity"], task.projected_gravity, atol=1e-6)
+        assert np.linalg.norm(o["gravity"], axis=1) == pytest.approx(1.0, abs=1e-5)
+        np.testing.assert_allclose(o["command"][:, 0:2], task.command[:, :2] * 2.0, rtol=1e-6)
+        np.testing.assert_allclose(o["command"][:, 2], task.command[:, 2] * 0.25, rtol=1e-6)
+        phase = 2 * np.pi * k * task.dt / cfg.gait_period
+        np.testing.assert_allclose(o["command"][:, 3], np.sin(phase), atol=1e-6)
+        np.testing.assert_allclose(o["command"][:, 4], np.cos(phase), atol=1e-6)
+        np.testing.assert_allclose(np.square(o["command"][:, 3:]).sum(axis=1), 1.0, atol=1e-6)
+        np.testing.assert_allclose(o["dof_pos"], task.sim.joint_pos - r.default_pose, atol=1e-6)
+        np.testing.assert_allclose(o["dof_vel"], task.sim.joint_vel * 0.05, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(o["actions"], actions, atol=1e-7)
+        np.testing.assert_array_equal(o["ref"][:, r.lower_idx], 0.0)  # no lower reference
+        np.testing.assert_allclose(o["ref"][:, r.upper_idx], task.ref_dof[:, r.upper_idx], atol=1e-7)
+        lib = task.library
+        expected = lib.sample(lib.dof_pos, task.clip, task.clip_time)[:, r.upper_idx]
+        np.testing.assert_allclose(o["ref"][:, r.upper_idx], expected, atol=1e-6)
+    assert np.abs(o["dof_vel"]).max() > 0  # the robot actually moved
+
+
+@pytest.mark.parametrize("robot", ["h1", "h1_2"])
+def test_pose_mode_observation_slices(tasks, robot):
+    """Pose mode: target roll/pitch in the command block, a lower-body joint reference."""
+    lib = tilted_library(robot, roll_end=0.08, pitch_end=-0.12)
+    task = tasks(robot, n=2, mode="pose", library=lib)
+    r = task.robot
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        o = blocks(task, task.step_obs)
+        frames = lib.frame_index(task.clip, task.clip_time)
+        t_frac = np.array([(f - lib.start[c]) / (lib.length[c] - 1)
+                           for f, c in zip(frames[0] + frames[2], task.clip)])
+        np.testing.assert_allclose(o["command"][:, 3], 0.08 * t_frac, atol=1e-5)
+        np.testing.assert_allclose(o["command"][:, 4], -0.12 * t_frac, atol=1e-5)
+        heading_vel = lib.sample(lib.lin_vel_heading, task.clip, task.clip_time)
+        np.testing.assert_allclose(o["command"][:, 0:2], heading_vel * 2.0, atol=1e-6)
+        ref = lib.sample(lib.dof_pos, task.clip, task.clip_time)
+        np.testing.assert_allclose(o["ref"], ref, atol=1e-6)
+        assert np.abs(o["ref"][:, r.lower_idx]).max() > 0.1
+        task.step(random_actions(task, rng, 0.1))
+    assert (t_frac > 0).all()
+
+
+def test_pose_mode_starts_at_the_reference(tasks):
+    task = tasks(mode="pose", n=3)
+    lib = task.library
+    ref = lib.sample(lib.dof_pos, task.clip, task.clip_time)
+    np.testing.assert_allclose(task.sim.joint_pos, ref, atol=0.02)
+    np.testing.assert_allclose(blocks(task, task.step_obs)["gravity"], [[0, 0, -1]] * 3, atol=1e-6)
+
+
+def test_root_commands_within_configured_ranges(tasks):
+    ranges = dict(lin_vel_x=(0.2, 0.6), lin_vel_y=(-0.3, -0.1), yaw_rate=(0.1, 0.4))
+    task = tasks(n=8, standing_probability=0.0, **ranges)
+    commands = []
+    for _ in range(8):
+        task.reset()
+        commands.append(task.command.copy())
+    commands = np.concatenate(commands)
+    for k, (lo, hi) in enumerate(ranges.values()):
+        assert (commands[:, k] >= lo).all() and (commands[:, k] <= hi).all()
+        assert commands[:, k].std() > 0.05 * (hi - lo)  # drawn, not fixed
+
+    standing = tasks(n=8, standing_probability=1.0, **ranges)
+    np.testing.assert_array_equal(standing.command, 0.0)
+
+
+def test_commands_resampled_at_the_interval(tasks):
+    task = tasks(n=4, command_resample_s=0.1, standing_probability=0.0)  # every 5 policy steps
+    first = task.command.copy()
+    rollout(task, 4)
+    np.testing.assert_array_equal(task.command, first)
+    rollout(task, 1)
+    assert (task.command != first).all(axis=1).all()
+
+
+# --------------------------------------------------------------------------------- critic state
+@pytest.mark.parametrize("mode", ["root", "pose"])
+def test_critic_state(tasks, mode):
+    task = tasks(n=2, mode=mode)
+    d = task.obs_dim
+    rollout(task, 5)
+    assert task.state.shape == (2, task.state_dim)
+    assert np.isfinite(task.state).all()
+    np.testing.assert_array_equal(task.state[:, :d], task.step_obs)
+    np.testing.assert_allclose(task.state[:, d:d + 3], task.sim.base_lin_vel * 2.0, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(task.state[:, d + 3], task.sim.friction, rtol=1e-6)
+    # Privileged terms make the state more than the observation, and they differ across worlds.
+    assert not np.array_equal(task.state[0, d:], task.state[1, d:])
+
+
+# ------------------------------------------------------------------------------------- rewards
+@pytest.mark.parametrize("mode", ["root", "pose"])
+def test_reward_is_the_sum_of_its_terms(tasks, mode):
+    task = tasks(n=3, mode=mode)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        task.step(random_actions(task, rng))
+        total = np.sum([v for v in task.reward_terms.values()], axis=0)
+        np.testing.assert_allclose(task.reward, total, rtol=1e-12, atol=1e-12)
+        assert np.isfinite(task.reward).all()
+    # Tracking terms are positive, penalties non-positive (weights carry the sign).
+    assert (task.reward_terms["upper_dof_pos"] > 0).all()
+    assert (task.reward_terms["upper_action_rate"] < 0).all()
+    assert task.reward_terms["upper_dof_pos"].max() <= WEIGHTS["upper_dof_pos"] * task.dt
+
+
+def test_mode_specific_reward_terms(tasks):
+    root, pose = tasks(mode="root"), tasks(mode="pose")
+    assert "feet_air_time" in root.reward_terms and "lower_dof_pos" not in root.reward_terms
+    assert "lower_dof_pos" in pose.reward_terms and "feet_air_time" not in pose.reward_terms
+    # Every term with a nonzero default weight is active in both modes, apart from the two above.
+    shared = {name for name, w in WEIGHTS.items() if w != 0} - {"feet_air_time", "lower_dof_pos"}
+    assert shared <= set(root.reward_terms) and shared <= set(pose.reward_terms)
+    off = {name for name, w in WEIGHTS.items() if w == 0}  # zero weight: not computed at all
+    assert not off & (set(root.reward_terms) | set(pose.reward_terms))
+    rollout(pose, 3)
+    assert 0 < pose.reward_terms["lower_dof_pos"][0] <= WEIGHTS["lower_dof_pos"] * pose.dt
+
+
+def test_reward_weight_override_scales_that_term(tasks):
+    base = tasks(n=2)
+    doubled = tasks(n=2, reward_weights={"upper_dof_pos": 2 * WEIGHTS["upper_dof_pos"]})
+    dropped = tasks(n=2, reward_weights={"orientation": 0.0})
+    assert "orientation" not in dropped.reward_terms
+    for task in (base, doubled, dropped):
+        rollout(task, 4)
+    np.testing.assert_allclose(doubled.reward_terms["upper_dof_pos"], 2 * base.reward_terms["upper_dof_pos"],
+                               rtol=1e-12)
+    for name in set(base.reward_terms) - {"upper_dof_pos"}:
+        np.testing.assert_array_equal(doubled.reward_terms[name], base.reward_terms[name])
+    np.testing.assert_allclose(doubled.reward - base.reward, base.reward_terms["upper_dof_pos"], rtol=1e-9)
+    np.testing.assert_allclose(dropped.reward, base.reward - base.reward_terms["orientation"], rtol=1e-9)
+
+
+def test_unknown_reward_weight_rejected(tasks):
+    with pytest.raises(ValueError, match="no_such_term"):
+        tasks(reward_weights={"no_such_term": 1.0})
+
+
+# ------------------------------------------------------------------------- references, curricula
+def test_hold_upper_default_ignores_upper_actions(tasks):
+    task = tasks(n=2, hold_upper_default=True)
+    r = task.robot
+    up, lo = r.upper_idx, r.lower_idx
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        actions = rng.uniform(-1, 1, (2, r.num_dof))
+        task.step(actions)
+        np.testing.assert_array_equal(task.actions[:, up], 0.0)
+        np.testing.assert_allclose(task.sim.targets[:, up], np.broadcast_to(r.default_pose[up], (2, up.size)))
+        np.testing.assert_allclose(task.sim.targets[:, lo], r.default_pose[lo] + r.action_scale * actions[:, lo])
+        np.testing.assert_allclose(task.ref_dof[:, up], np.broadcast_to(r.default_pose[up], (2, up.size)))
+
+
+@pytest.mark.parametrize("mode", ["root", "pose"])
+def test_amplitude_scale_halves_the_reference_deviation(tasks, mode):
+    full = tasks(n=3, mode=mode, seed=11, amplitude_scale=1.0)
+    half = tasks(n=3, mode=mode, seed=11, amplitude_scale=0.5)
+    q0 = full.robot.default_pose
+    joints = full.robot.upper_idx if mode == "root" else slice(None)
+    zeros = np.zeros((3, full.robot.num_dof))
+    for _ in range(30):  # root-mode clips start at the default pose: give them time to move
+        np.testing.assert_array_equal(half.clip, full.clip)
+        dev_full = full.ref_dof[:, joints] - q0[joints]
+        dev_half = half.ref_dof[:, joints] - q0[joints]
+        np.testing.assert_allclose(dev_half, 0.5 * dev_full, atol=1e-12)
+        full.step(zeros)
+        half.step(zeros)
+    assert np.abs(dev_full).max() > 0.05
+
+
+@pytest.mark.parametrize("bad", [-0.1, 2.5])
+def test_amplitude_scale_range_checked(bad):
+    with pytest.raises(ValueError, match="amplitude_scale"):
+        TaskConfig(amplitude_scale=bad)
+
+
+# -------------------------------------------------------------------------------- terminations
+@pytest.mark.parametrize("robot", ["h1", "h1_2"])
+def test_falling_robot_terminates(tasks, robot):
+    task = tasks(robot, n=2, episode_length_s=5.0, randomization="off")
+    zeros = np.zeros((2, task.robot.num_dof))
+    for _ in range(int(4.0 / task.dt)):  # no balance: the default pose alone topples over
+        task.step(zeros)
+        assert not task.truncated.any()
+        if task.terminated.all():
+            break
+    assert task.terminated.all() and not task.truncated.any()
+    tilt = np.abs(task.base_rpy[:, :2]).max(axis=1)
+    height = task.sim.base_pos[:, 2] - task.sim.foot_pos[:, :, 2].min(axis=1)
+    assert ((tilt > task.config.max_roll_pitch) | (height < 0.5 * task.robot.base_height)).all()
+
+
+def test_large_random_actions_terminate(tasks):
+    task = tasks(n=2, episode_length_s=5.0)
+    rng = np.random.default_rng(0)
+    ended = np.zeros(2, dtype=bool)
+    for _ in range(int(4.0 / task.dt)):
+        task.step(rng.uniform(-3, 3, (2, task.robot.num_dof)))
+        assert not task.truncated.any()
+        ended |= task.terminated
+        if ended.all():
+            break
+    assert ended.all()
+
+
+def test_truncation_at_episode_length(tasks):
+    task = tasks(n=2, episode_length_s=0.2, randomization="off")  # 10 policy steps
+    assert task.max_steps == 10
+    zeros = np.zeros((2, task.robot.num_dof))
+    for _ in range(9):
+        task.step(zeros)
+        assert not task.truncated.any() and not task.terminated.any()
+    task.step(zeros)
+    assert task.truncated.all() and not task.terminated.any()
+    task.reset()
+    assert not task.truncated.any() and task.steps.tolist() == [0, 0]
+
+
+@pytest.mark.parametrize("duration", [0.2, 0.3, 0.5])
+def test_pose_mode_truncates_at_clip_end(tasks, duration):
+    """Clips shorter than a second start at their first frame, so the episode ends after exactly
+    duration / dt steps (not a step late from rounding in the accumulated clip time)."""
+    robot = get_robot("h1")
+    lib = procedural_library(robot, 2, duration=duration, seed=1)
+    task = tasks(mode="pose", episode_length_s=5.0, randomization="off", library=lib)
+    np.testing.assert_array_equal(task.clip_time, 0.0)
+    steps = int(round(duration / task.dt))
+    zeros = np.zeros((1, robot.num_dof))
+    for _ in range(steps - 1):
+        task.step(zeros)
+        assert not task.truncated[0]
+    task.step(zeros)
+    assert task.truncated[0] and not task.terminated[0]
+
+
+# ------------------------------------------------------------------------------ input checking
+def test_unknown_config_key_names_it():
+    with pytest.raises(TypeError, match="episode_lenght_s"):
+        TaskConfig.from_kwargs(episode_lenght_s=3.0)
+
+
+def test_invalid_mode_rejected():
+    with pytest.raises(ValueError, match="mode"):
+        TaskConfig(mode="dance")
+
+
+def test_nan_and_misshaped_actions_rejected(tasks):
+    task = tasks(n=2)
+    good = np.zeros((2, 19))
+    bad = good.copy()
+    bad[1, 4] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        task.step(bad)
+    bad[1, 4] = np.inf
+    with pytest.raises(ValueError, match="NaN or inf"):
+        task.step(bad)
+    with pytest.raises(ValueError, match="shape"):
+        task.step(np.zeros((2, 18)))
+    with pytest.raises(ValueError, match="shape"):
+        task.step(np.zeros(19))
+    assert task.steps.tolist() == [0, 0]  # nothing was applied
+
+
+def test_out_of_range_actions_are_clipped(tasks):
+    task = tasks(n=2)
+    r = task.robot
+    assert (task.action_low >= -1).all() and (task.action_high <= 1).all()
+    assert (task.action_low < task.action_high).all()
+    # The bounds never ask for a target beyond the joint range.
+    assert (r.default_pose + r.action_scale * task.action_low >= r.joint_range[:, 0] - 1e-6).all()
+    assert (r.default_pose + r.action_scale * task.action_high <= r.joint_range[:, 1] + 1e-6).all()
+    actions = np.stack([np.full(r.num_dof, 7.0), np.full(r.num_dof, -7.0)])
+    task.step(actions)
+    np.testing.assert_allclose(task.actions[0], task.action_high)
+    np.testing.assert_allclose(task.actions[1], task.action_low)
+    np.testing.assert_allclose(task.sim.targets, r.default_pose + r.action_scale * task.actions)
+    np.testing.assert_allclose(blocks(task, task.step_obs)["actions"], task.actions, atol=1e-7)
+    np.testing.assert_array_equal(actions[0], 7.0)  # the caller's array is not modified

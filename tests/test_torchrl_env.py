@@ -1,0 +1,301 @@
+"""The native batched TorchRL env: specs, rollout layout, partial resets, shared reward, and the
+equivalence of the PettingZoo, TorchRL and Gymnasium front-ends for the same seed and actions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from jaeger_marl.envs import humanoid_wbc_v0
+from jaeger_marl.envs.gym_single import HumanoidWbcGymEnv
+from jaeger_marl.envs.torchrl_env import HumanoidWbcTorchEnv
+
+GROUPS = ("upper", "lower")
+# No random draw changes an episode: nominal dynamics, "stand still" commands, upper body held.
+DETERMINISTIC = dict(randomization="off", standing_probability=1.0, hold_upper_default=True)
+
+
+@pytest.fixture
+def envs():
+    """Builds envs of any front-end (short episodes) and closes them afterwards."""
+    made = []
+
+    def factory(kind="torchrl", robot="h1", mode="root", **config):
+        config.setdefault("episode_length_s", 1.0)
+        if kind == "torchrl":
+            config.setdefault("num_worlds", 4)
+            made.append(HumanoidWbcTorchEnv(robot, mode, **config))
+        elif kind == "pettingzoo":
+            made.append(humanoid_wbc_v0.parallel_env(robot, mode, **config))
+        else:
+            made.append(HumanoidWbcGymEnv(robot, mode, **config))
+        return made[-1]
+
+    yield factory
+    for env in made:
+        env.close()
+
+
+def group_actions(env: HumanoidWbcTorchEnv, rng: np.random.Generator, scale: float = 1.0) -> TensorDict:
+    n = env.num_worlds
+    return TensorDict({g: {"action": torch.as_tensor(
+        rng.uniform(-scale, scale, (n, 1, env.groups[g].size)), dtype=torch.float32)} for g in GROUPS},
+        batch_size=[n])
+
+
+def window_rows(obs: torch.Tensor, steps: int) -> torch.Tensor:
+    """[N, 1, steps * d] -> [N, steps, d]."""
+    return obs.reshape(obs.shape[0], steps, -1)
+
+
+# --------------------------------------------------------------------------------------- specs
+@pytest.mark.parametrize("robot,mode", [("h1", "root"), ("h1_2", "pose")])
+def test_check_env_specs(envs, robot, mode):
+    env = envs(robot=robot, mode=mode, num_worlds=4, seed=0)
+    check_env_specs(env, seed=0)
+    assert env.batch_size == (4,)
+    d = env.task.obs_dim
+    assert env.observation_spec["lower", "observation"].shape == (4, 1, 15 * d)
+    assert env.observation_spec["upper", "observation"].shape == (4, 1, 3 * d)
+    assert env.observation_spec["state"].shape == (4, env.task.state_dim)
+    for g in GROUPS:
+        spec = env.action_spec[g, "action"]
+        k = env.groups[g].size
+        assert spec.shape == (4, 1, k)
+        np.testing.assert_array_equal(spec.space.low[0, 0].numpy(), env.task.action_low[env.groups[g]])
+        np.testing.assert_array_equal(spec.space.high[0, 0].numpy(), env.task.action_high[env.groups[g]])
+    assert env.action_spec["lower", "action"].shape[-1] == (10 if robot == "h1" else 12)
+
+
+def test_rollout_layout(envs):
+    env = envs(num_worlds=4, seed=1)
+    td = env.rollout(6)
+    assert td.batch_size == (4, 6)
+    d, s = env.task.obs_dim, env.task.state_dim
+    expect = {
+        ("upper", "observation"): (4, 6, 1, 3 * d), ("lower", "observation"): (4, 6, 1, 15 * d),
+        ("upper", "action"): (4, 6, 1, 9), ("lower", "action"): (4, 6, 1, 10),
+        "state": (4, 6, s), "done": (4, 6, 1), "terminated": (4, 6, 1), "truncated": (4, 6, 1),
+    }
+    for key, shape in expect.items():
+        assert td[key].shape == shape, key
+    nxt = td["next"]
+    for g in GROUPS:
+        for flag in ("reward", "done", "terminated", "truncated"):
+            assert nxt[g, flag].shape == (4, 6, 1, 1), (g, flag)
+        assert nxt[g, "observation"].shape == td[g, "observation"].shape
+        assert nxt[g, "done"].dtype == torch.bool and nxt[g, "reward"].dtype == torch.float32
+    assert nxt["state"].shape == (4, 6, s) and nxt["done"].shape == (4, 6, 1)
+    # The observation after step t is the one the policy sees at step t + 1.
+    torch.testing.assert_close(td["lower", "observation"][:, 1:], nxt["lower", "observation"][:, :-1])
+    # Group windows share the latest per-step observation, which is the head of the state.
+    torch.testing.assert_close(nxt["lower", "observation"][..., -3 * d:], nxt["upper", "observation"])
+    torch.testing.assert_close(nxt["upper", "observation"][..., 0, -d:], nxt["state"][..., :d])
+    # Actions stay within the spec and reach the task.
+    np.testing.assert_allclose(env.task.actions[:, env.groups["lower"]],
+                               td["lower", "action"][:, -1, 0].numpy(), rtol=1e-6)
+
+
+def test_reward_under_both_groups_is_the_task_reward(envs):
+    env = envs(num_worlds=3, seed=2)
+    td = env.reset()
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        out = env.step(td.update(group_actions(env, rng, 0.5)))
+        nxt = out["next"]
+        expected = torch.as_tensor(env.task.reward, dtype=torch.float32).view(3, 1, 1)
+        for g in GROUPS:
+            torch.testing.assert_close(nxt[g, "reward"], expected, rtol=0, atol=0)
+        terms = sum(nxt["info", name] for name in env.task.reward_terms)
+        torch.testing.assert_close(terms, expected.view(3), rtol=1e-5, atol=1e-6)
+        td = step_mdp(out)
+    assert torch.unique(nxt["upper", "reward"]).numel() == 3  # worlds have their own rewards
+
+
+def test_done_flags_follow_the_task(envs):
+    env = envs(num_worlds=2, seed=0, episode_length_s=0.1)  # 5 steps
+    td = env.reset()
+    zeros = TensorDict({g: {"action": torch.zeros(2, 1, env.groups[g].size)} for g in GROUPS}, batch_size=[2])
+    for step in range(1, 6):
+        out = env.step(td.update(zeros))
+        nxt = out["next"]
+        np.testing.assert_array_equal(nxt["truncated"].view(2).numpy(), env.task.truncated)
+        np.testing.assert_array_equal(nxt["terminated"].view(2).numpy(), env.task.terminated)
+        for g in GROUPS:
+            for flag in ("done", "terminated", "truncated"):
+                torch.testing.assert_close(nxt[g, flag].view(2), nxt[flag].view(2))
+        assert nxt["done"].all() == (step == 5)
+        td = step_mdp(out)
+    assert nxt["truncated"].all() and not nxt["terminated"].any()
+
+
+def test_nan_action_names_the_group(envs):
+    env = envs(num_worlds=2, seed=0)
+    td = env.reset()
+    actions = group_actions(env, np.random.default_rng(0))
+    actions["lower", "action"][1, 0, 3] = float("nan")
+    with pytest.raises(ValueError, match="lower"):
+        env.step(td.update(actions))
+
+
+# --------------------------------------------------------------------------------- partial reset
+def test_partial_reset_only_resets_flagged_worlds(envs):
+    env = envs(num_worlds=4, seed=3)
+    td = env.reset()
+    rng = np.random.default_rng(3)
+    for _ in range(6):
+        td = step_mdp(env.step(td.update(group_actions(env, rng, 0.5))))
+    before = td.clone()
+    steps_before = env.task.steps.copy()
+    mask = torch.tensor([False, True, False, True]).view(4, 1)
+    td["_reset"] = mask  # TorchRL: the input carries the data of the worlds not being reset
+    out = env.reset(td)
+
+    assert env.task.steps.tolist() == [steps_before[0], 0, steps_before[2], 0]
+    for g, steps in (("lower", 15), ("upper", 3)):
+        rows = window_rows(out[g, "observation"], steps)
+        for w in (1, 3):  # reset: a constant history window, this episode's first observation
+            torch.testing.assert_close(rows[w], rows[w, :1].expand_as(rows[w]), rtol=0, atol=0)
+        for w in (0, 2):  # untouched
+            torch.testing.assert_close(out[g, "observation"][w], before[g, "observation"][w], rtol=0, atol=0)
+            assert not torch.equal(rows[w], rows[w, :1].expand_as(rows[w]))
+    torch.testing.assert_close(out["state"][[0, 2]], before["state"][[0, 2]])
+    assert not out["done"].any()
+    # What the env returned for the reset worlds is the task's new window.
+    np.testing.assert_array_equal(out["lower", "observation"][[1, 3], 0].numpy(), env.task.lower_obs[[1, 3]])
+
+    # Stepping on: the reset worlds' history holds only their new episode.
+    first = window_rows(out["lower", "observation"], 15)[[1, 3], 0].clone()
+    nxt = env.step(out.update(group_actions(env, rng, 0.5)))["next"]
+    rows = window_rows(nxt["lower", "observation"], 15)
+    torch.testing.assert_close(rows[[1, 3], :14], first[:, None].expand(2, 14, -1), rtol=0, atol=0)
+
+
+def test_reset_without_mask_resets_everything(envs):
+    env = envs(num_worlds=3, seed=4)
+    td = env.reset()
+    rng = np.random.default_rng(4)
+    for _ in range(4):
+        td = step_mdp(env.step(td.update(group_actions(env, rng))))
+    out = env.reset()
+    assert env.task.steps.tolist() == [0, 0, 0]
+    rows = window_rows(out["lower", "observation"], 15)
+    torch.testing.assert_close(rows, rows[:, :1].expand_as(rows), rtol=0, atol=0)
+
+
+# ------------------------------------------------------------------------------- equivalence
+def pettingzoo_rollout(env, seed, actions):
+    obs, _ = env.reset(seed=seed)
+    lowers, uppers, rewards = [obs["lower"]], [obs["upper"]], []
+    for a in actions:
+        obs, rew, term, trunc, _ = env.step({"upper": a[env.groups["upper"]], "lower": a[env.groups["lower"]]})
+        lowers.append(obs["lower"])
+        uppers.append(obs["upper"])
+        rewards.append(rew["upper"])
+        assert not (term["upper"] or trunc["upper"])
+    return np.array(lowers), np.array(uppers), np.array(rewards)
+
+
+def torchrl_rollout(env, seed, actions):
+    env.set_seed(seed)
+    td = env.reset()
+    lowers, uppers, rewards = [td["lower", "observation"][0, 0].numpy()], [td["upper", "observation"][0, 0].numpy()], []
+    for a in actions:
+        td.update(TensorDict({g: {"action": torch.as_tensor(a[env.groups[g]]).view(1, 1, -1)} for g in GROUPS},
+                             batch_size=[1]))
+        out = env.step(td)
+        nxt = out["next"]
+        lowers.append(nxt["lower", "observation"][0, 0].numpy())
+        uppers.append(nxt["upper", "observation"][0, 0].numpy())
+        rewards.append(nxt["lower", "reward"].item())
+        assert not nxt["done"].any()
+        td = step_mdp(out)
+    return np.array(lowers), np.array(uppers), np.array(rewards)
+
+
+def gym_rollout(env, seed, actions):
+    obs, _ = env.reset(seed=seed)
+    lowers, rewards = [obs], []
+    for a in actions:
+        obs, rew, term, trunc, _ = env.step(a)
+        lowers.append(obs)
+        rewards.append(rew)
+        assert not (term or trunc)
+    return np.array(lowers), np.array(rewards)
+
+
+@pytest.mark.parametrize("robot,mode", [("h1", "root"), ("h1_2", "pose")])
+def test_three_front_ends_agree_for_the_same_seed(envs, robot, mode):
+    """Full randomisation, random commands and clips: only the seed makes them agree."""
+    pz = envs("pettingzoo", robot, mode, episode_length_s=2.0)
+    trl = envs("torchrl", robot, mode, num_worlds=1, episode_length_s=2.0)
+    gym = envs("gym", robot, mode, episode_length_s=2.0)
+    ndof = pz.task.robot.num_dof
+    actions = np.random.default_rng(9).uniform(-0.3, 0.3, (30, ndof)).astype(np.float32)
+
+    pz_lower, pz_upper, pz_rew = pettingzoo_rollout(pz, 17, actions)
+    trl_lower, trl_upper, trl_rew = torchrl_rollout(trl, 17, actions)
+    gym_lower, gym_rew = gym_rollout(gym, 17, actions)
+
+    np.testing.assert_array_equal(trl_lower, pz_lower)
+    np.testing.assert_array_equal(trl_upper, pz_upper)
+    np.testing.assert_array_equal(gym_lower, pz_lower)
+    np.testing.assert_array_equal(gym_rew, pz_rew)
+    np.testing.assert_array_equal(trl_rew, pz_rew.astype(np.float32))  # TorchRL rewards are float32
+    np.testing.assert_array_equal(pz.task.state, trl.task.state)
+    assert np.abs(pz_lower[-1] - pz_lower[0]).max() > 0.1  # something happened
+
+    # A different seed gives a different episode (the seed, not luck, made them agree).
+    other_lower, _, _ = torchrl_rollout(trl, 18, actions[:3])
+    assert not np.array_equal(other_lower, pz_lower[:4])
+
+
+def test_pettingzoo_and_batched_torchrl_agree(envs):
+    """Each world of a batched env steps exactly like its own single-world PettingZoo env: batching
+    (shared buffers, one rollout call for all worlds, group slicing) changes nothing. Random draws are
+    switched off because a batch draws per-world values from one stream (see the draw test below)."""
+    n = 3
+    trl = envs("torchrl", num_worlds=n, episode_length_s=2.0, **DETERMINISTIC)
+    pzs = [envs("pettingzoo", episode_length_s=2.0, **DETERMINISTIC) for _ in range(n)]
+    rng = np.random.default_rng(5)
+    actions = rng.uniform(-0.4, 0.4, (25, n, 19)).astype(np.float32)
+
+    trl.set_seed(8)
+    td = trl.reset()
+    obs = [pz.reset(seed=8)[0] for pz in pzs]
+    for w in range(n):
+        np.testing.assert_array_equal(td["lower", "observation"][w, 0].numpy(), obs[w]["lower"])
+    for a in actions:
+        td.update(TensorDict({g: {"action": torch.as_tensor(a[:, trl.groups[g]]).unsqueeze(1)} for g in GROUPS},
+                             batch_size=[n]))
+        out = trl.step(td)
+        nxt = out["next"]
+        for w, pz in enumerate(pzs):
+            o, r, *_ = pz.step({g: a[w, pz.groups[g]] for g in GROUPS})
+            np.testing.assert_array_equal(nxt["lower", "observation"][w, 0].numpy(), o["lower"])
+            np.testing.assert_array_equal(nxt["upper", "observation"][w, 0].numpy(), o["upper"])
+            assert nxt["upper", "reward"][w].item() == np.float32(r["upper"])
+            np.testing.assert_array_equal(nxt["state"][w].numpy(), pz.state())
+        td = step_mdp(out)
+    assert not np.array_equal(pzs[0].state(), pzs[1].state())  # different actions, different worlds
+
+
+def test_batched_worlds_draw_their_own_episodes(envs):
+    env = envs(num_worlds=4, seed=0)
+    t = env.task
+    assert len({tuple(row) for row in t.command.round(6)}) == 4
+    assert len(set(t.sim.friction.round(9))) == 4
+    assert len({tuple(row) for row in t.state[:, t.obs_dim:].round(6)}) == 4
+
+
+def test_construction_seed_reproduces(envs):
+    a, b = envs(num_worlds=2, seed=21), envs(num_worlds=2, seed=21)
+    ta, tb = a.reset(), b.reset()
+    torch.testing.assert_close(ta["state"], tb["state"], rtol=0, atol=0)
+    rng_a, rng_b = np.random.default_rng(0), np.random.default_rng(0)
+    na = a.step(ta.update(group_actions(a, rng_a)))["next"]
+    nb = b.step(tb.update(group_actions(b, rng_b)))["next"]
+    torch.testing.assert_close(na["lower", "observation"], nb["lower", "observation"], rtol=0, atol=0)
