@@ -56,6 +56,7 @@ class ReturnScale(TrainerHookBase):
     def __call__(self, batch: TensorDictBase) -> torch.Tensor:
         reward = batch.get(("next", "reward"))  # [N, T, 1]
         done = batch.get(("next", "done"))
+        self.running = self.running.to(reward.device)
         returns = torch.empty_like(reward[..., 0])
         for t in range(reward.shape[1]):
             self.running = self.running * self.gamma + reward[:, t, 0]
@@ -76,7 +77,8 @@ class ReturnScale(TrainerHookBase):
         pass  # called by AdvantageHook, which owns the order of operations
 
     def state_dict(self) -> dict:
-        return {"running": self.running.clone(), "count": self.count, "mean": self.mean, "var": self.var}
+        return {"running": self.running.cpu().clone(), "count": self.count, "mean": self.mean,
+                "var": self.var}
 
     def load_state_dict(self, state_dict: dict) -> None:
         self.running = state_dict["running"].clone()

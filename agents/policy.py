@@ -34,6 +34,8 @@ class DualPolicy:
     upper: ProbabilisticActor
     lower: ProbabilisticActor
     critic: ValueOperator
+    upper_net: MLPActor
+    lower_net: LowerActor
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"upper": self.upper, "lower": self.lower, "critic": self.critic}
@@ -61,7 +63,7 @@ def build_policy(env, model: ModelConfig) -> DualPolicy:
                    extra_out=[("next", MEMORY), ("next", MEMORY_VALID)])
     upper = _actor(upper_net, "upper", [("upper", "observation")])
     critic = ValueOperator(Critic(task.state_dim, list(model.critic_hidden)), in_keys=["state"])
-    return DualPolicy(upper=upper, lower=lower, critic=critic)
+    return DualPolicy(upper=upper, lower=lower, critic=critic, upper_net=upper_net, lower_net=lower_net)
 
 
 def memory_primer(env, model: ModelConfig) -> TensorDictPrimer:
