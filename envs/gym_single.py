@@ -34,6 +34,7 @@ class HumanoidWbcGymEnv(gymnasium.Env):
     def _info(self) -> dict:
         t = self.task
         info = {f"reward/{name}": float(v[0]) for name, v in t.reward_terms.items()}
+        info["diverged"] = float(t.sim.diverged[0])
         info["state"] = t.state[0].copy()
         return info
 

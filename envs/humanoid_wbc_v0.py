@@ -79,8 +79,6 @@ class HumanoidWbcParallelEnv(ParallelEnv):
         if seed is not None:
             self.task.seed(seed)
         self.task.reset()
-        for values in self.task.reward_terms.values():
-            values[:] = 0.0
         self.task.sim.diverged[:] = False
         self.agents = list(AGENTS)
         info = self._info()
@@ -89,6 +87,9 @@ class HumanoidWbcParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
+        unknown = sorted(set(actions) - set(AGENTS))
+        if unknown:
+            raise ValueError(f"actions: unknown agent(s) {unknown}; agents are {list(AGENTS)}")
         for agent in AGENTS:
             if agent not in actions:
                 raise ValueError(f"actions: missing action for agent {agent!r}")

@@ -64,12 +64,13 @@ class HumanoidWbcTorchEnv(EnvBase):
         self.done_spec = Composite(**done, done=flag(1), terminated=flag(1), truncated=flag(1), shape=(n,))
 
     def _info_keys(self) -> list[str]:
-        return [*self.task.reward_terms, "episode_return", "episode_length"]
+        return [*self.task.reward_terms, "episode_return", "episode_length", "diverged"]
 
     def _info(self) -> dict[str, np.ndarray]:
         """Per world: each reward term's weighted value, and the episode's return and length so far."""
         t = self.task
-        return {**t.reward_terms, "episode_return": t.episode_return, "episode_length": t.steps}
+        return {**t.reward_terms, "episode_return": t.episode_return, "episode_length": t.steps,
+                "diverged": t.sim.diverged}
 
     @property
     def num_worlds(self) -> int:
@@ -108,11 +109,16 @@ class HumanoidWbcTorchEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         for g in GROUPS:
-            action = tensordict.get((g, "action"))
-            self._actions[:, self.groups[g]] = action.reshape(self.num_worlds, -1).detach().cpu().numpy()
-        if not np.isfinite(self._actions).all():
-            bad = [g for g in GROUPS if not np.isfinite(self._actions[:, self.groups[g]]).all()]
-            raise ValueError(f"action of group(s) {bad} contains NaN or inf")
+            action = tensordict.get((g, "action"), None)
+            expected = (self.num_worlds, 1, self.groups[g].size)
+            if action is None:
+                raise ValueError(f"missing ({g!r}, 'action') in the input tensordict")
+            if tuple(action.shape) != expected:
+                raise ValueError(f"({g!r}, 'action'): expected shape {expected}, got {tuple(action.shape)}")
+            values = action.reshape(self.num_worlds, -1).detach().cpu().numpy()
+            if not np.isfinite(values).all():
+                raise ValueError(f"({g!r}, 'action'): contains NaN or inf")
+            self._actions[:, self.groups[g]] = values
         self.task.step(self._actions)
         return self._output(with_reward=True)
 

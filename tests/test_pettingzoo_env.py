@@ -366,3 +366,21 @@ def test_supersuit_vector_env():
         assert ended.all()
     finally:
         vec.close()
+
+
+def test_unknown_agent_in_actions_is_rejected():
+    env = humanoid_wbc_v0.parallel_env("h1")
+    env.reset(seed=0)
+    actions = {a: env.action_space(a).sample() for a in env.agents}
+    actions["arms"] = actions["upper"]
+    with pytest.raises(ValueError, match="unknown agent.*arms"):
+        env.step(actions)
+
+
+def test_human_render_without_display_fails_cleanly(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    env = humanoid_wbc_v0.parallel_env("h1", render_mode="human")
+    env.reset(seed=0)
+    with pytest.raises(RuntimeError, match="needs a display"):
+        env.render()

@@ -461,3 +461,16 @@ def test_out_of_range_actions_are_clipped(tasks):
     np.testing.assert_allclose(task.sim.targets, r.default_pose + r.action_scale * task.actions)
     np.testing.assert_allclose(blocks(task, task.step_obs)["actions"], task.actions, atol=1e-7)
     np.testing.assert_array_equal(actions[0], 7.0)  # the caller's array is not modified
+
+
+@pytest.mark.parametrize("knob", [{"amplitude_scale": 0.5}, {"hold_upper_default": True}])
+def test_pose_mode_start_is_grounded_when_the_pose_is_not_the_clips(knob):
+    from jaeger_marl.task.kinematics import sole_heights
+
+    task = WbcTask("h1", 4, TaskConfig(mode="pose", randomization="off", **knob), seed=3)
+    q = task.sim.qpos
+    lowest = sole_heights(task.robot, q[:, :3], q[:, 3:7], q[:, 7:]).min(axis=1)
+    np.testing.assert_allclose(lowest, 0.0, atol=0.005)
+    if knob.get("hold_upper_default"):
+        up = task.robot.upper_idx
+        np.testing.assert_allclose(task.sim.joint_pos[:, up], np.tile(task.robot.default_pose[up], (4, 1)))

@@ -299,3 +299,36 @@ def test_construction_seed_reproduces(envs):
     na = a.step(ta.update(group_actions(a, rng_a)))["next"]
     nb = b.step(tb.update(group_actions(b, rng_b)))["next"]
     torch.testing.assert_close(na["lower", "observation"], nb["lower", "observation"], rtol=0, atol=0)
+
+
+def test_bad_actions_name_the_group():
+    env = HumanoidWbcTorchEnv("h1", "root", num_worlds=2, seed=0)
+    td = env.reset()
+    td = env.rand_action(td)
+    td.set(("lower", "action"), torch.zeros(2, 1, 3))
+    with pytest.raises(ValueError, match="'lower', 'action'.*shape"):
+        env.step(td)
+    td = env.rand_action(env.reset())
+    td[("upper", "action")][0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="'upper', 'action'.*NaN"):
+        env.step(td)
+    td = env.rand_action(env.reset())
+    del td["upper", "action"]
+    with pytest.raises(ValueError, match="missing \\('upper', 'action'\\)"):
+        env._step(td)
+    env.close()
+
+
+def test_reset_clears_reward_terms_and_reports_divergence():
+    env = HumanoidWbcTorchEnv("h1", "root", num_worlds=2, seed=0)
+    td = env.reset()
+    td = env.step(env.rand_action(td))
+    assert any(v.abs().sum() > 0 for k, v in td["next", "info"].items() if k != "diverged")
+    out = env.reset()
+    for key, value in out["info"].items():
+        assert torch.all(value == 0), key
+    env.task.sim.qvel[1] = 1e4
+    nxt = env.step(env.rand_action(out))["next"]
+    assert nxt["info", "diverged"].tolist() == [0.0, 1.0]
+    assert nxt["terminated"][1].item() and nxt["upper", "reward"][1].item() == 0.0
+    env.close()

@@ -46,6 +46,12 @@ class WorldViewer(WorldView):
     """MuJoCo's passive viewer window on one world; needs a display."""
 
     def __init__(self, sim):
+        import os
+
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            # GLFW would print an error and end the process; refuse cleanly instead.
+            raise RuntimeError("render_mode='human' needs a display (DISPLAY is not set); "
+                               "use render_mode='rgb_array' for headless rendering")
         super().__init__(sim)
         import mujoco.viewer
 

@@ -31,7 +31,7 @@ from ..math import projected_gravity, quat_to_rpy
 from ..robots import Robot, get_robot
 from ..sim import BatchSim
 from .config import TaskConfig
-from .kinematics import sole_heights
+from .kinematics import SoleKinematics
 from .motion_library import MotionLibrary
 from .procedural import procedural_library
 from .rewards import active_terms
@@ -59,8 +59,9 @@ class WbcTask:
                             terrain=cfg.terrain, seed=int(self.rng.integers(2**31)))
         self.library = library or self._load_library()
         self.library.check_robot(self.robot.name, self.robot.joint_names)
-        self.ref_sole_height = sole_heights(self.robot, self.library.root_pos, self.library.root_quat,
-                                            self.library.dof_pos)
+        self._soles = SoleKinematics(self.robot)
+        self.ref_sole_height = self._soles.heights(self.library.root_pos, self.library.root_quat,
+                                                   self.library.dof_pos)
         self.terms = active_terms(cfg.mode, cfg.reward_weights)
         self.dt = self.sim.policy_dt
         self.max_steps = int(round(cfg.episode_length_s / self.dt))
@@ -159,10 +160,16 @@ class WbcTask:
             room = np.maximum(lib.duration[self.clip[ids]] - 1.0, 0.0)
             self.clip_time[ids] = self.rng.uniform(0.0, 1.0, k) * room
             i0, _, _ = lib.frame_index(self.clip[ids], self.clip_time[ids])
+            dof = self._scaled(lib.dof_pos[i0])
+            if self.config.hold_upper_default:
+                dof[:, self.robot.upper_idx] = self.robot.default_pose[self.robot.upper_idx]
             qpos = np.zeros((k, self.sim.model.nq))
             qpos[:, 2] = lib.root_pos[i0, 2]
             qpos[:, 3:7] = lib.root_quat[i0]
-            qpos[:, 7:] = self._scaled(lib.dof_pos[i0])
+            qpos[:, 7:] = dof
+            if self.config.amplitude_scale != 1.0 or self.config.hold_upper_default:
+                # Not the clip's own pose any more: put its lower sole on the ground instead.
+                qpos[:, 2] -= self._soles.heights(qpos[:, :3], qpos[:, 3:7], dof).min(axis=1)
             self.sim.reset(ids, qpos=qpos)
         else:
             self.clip_time[ids] = 0.0
@@ -174,7 +181,9 @@ class WbcTask:
         self.air_time[ids] = 0.0
         self._last_contact[ids] = True
         self.terminated[ids] = self.truncated[ids] = False
-        self.episode_return[ids] = 0.0
+        self.episode_return[ids] = self.reward[ids] = 0.0
+        for values in self.reward_terms.values():
+            values[ids] = 0.0  # no stale per-term values in the first infos of an episode
         self._update_references(ids)
         self._write_observation(ids)
         # A new episode's history is its first observation repeated (no leak from the last one).
@@ -329,6 +338,7 @@ class WbcTask:
             value = self.reward_terms[term.name]
             value[:] = term.fn(self)
             value *= term.weight * self.dt
+            value[self.sim.diverged] = 0.0  # those worlds were reset mid-step: nothing to score
             self.reward += value
         self.episode_return += self.reward
 
