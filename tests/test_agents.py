@@ -260,3 +260,24 @@ def test_zero_action_evaluation_is_deterministic_and_bounded():
     assert set(ROOT_METRICS) <= set(a)
     assert 0.0 <= a["survival"] <= 1.0 and 0.0 < a["mean_survival_s"] <= 1.0
     assert all(np.isfinite(a[k]) and a[k] >= 0 for k in ROOT_METRICS)
+
+
+def test_cli_train_eval_play(tmp_path, capsys):
+    from jaeger_marl.cli import main
+
+    run_dir = tmp_path / "run"
+    sets = [a for s in [*TINY, "run.total_frames=128"] for a in ("--set", s)]
+    assert main(["train", "--preset", "quick", *sets, "--run-dir", str(run_dir)]) == 0
+    out = capsys.readouterr().out
+    assert "| trained |" in out and "| zero-action |" in out and str(run_dir) in out
+    rows = json.loads((run_dir / "eval.json").read_text())
+    assert set(rows) == {"trained", "zero-action"} and set(ROOT_METRICS) <= set(rows["trained"])
+    assert (run_dir / "learning_curve.png").stat().st_size > 0
+    ckpt = str(run_dir / "checkpoints" / "last.pt")
+    assert main(["eval", ckpt, "--episodes", "2", "--seconds", "0.4"]) == 0
+    assert "E_root_lin_vel" in capsys.readouterr().out
+    video = tmp_path / "play.mp4"
+    assert main(["play", ckpt, "--video", str(video), "--seconds", "0.3", "--width", "160",
+                 "--height", "120"]) == 0
+    assert video.stat().st_size > 1000
+    assert main(["eval", str(tmp_path / "missing.pt")]) == 2
