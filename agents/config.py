@@ -54,9 +54,10 @@ class RunConfig:
     run_dir: str = "runs"
     name: str = ""  # defaults to robot-mode-preset-seed
     checkpoint_every_frames: int = 500_000
+    max_minutes: float = 0.0  # stop (with a checkpoint) after this much wall time; 0 = no limit
     eval_episodes: int = 16
     eval_seconds: float = 10.0
-    torch_threads: int = 1  # the physics pool uses the other core
+    torch_threads: int = 0  # 0 = torch's default; physics and torch run in turn, not at once
 
 
 @dataclass

@@ -9,6 +9,7 @@ resolved config), ``metrics.csv`` and TensorBoard events, ``checkpoints/last.pt`
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import torch
@@ -58,13 +59,31 @@ class Checkpointer(StatelessHook):
         trainer.register_op("post_steps", self)
 
 
+class WallClockBudget(StatelessHook):
+    """``post_steps``: checkpoint and stop once ``minutes`` of wall time have passed in this
+    process (a resumed run gets a fresh budget)."""
+
+    def __init__(self, run: "MappoRun", minutes: float):
+        self.run, self.seconds = run, 60.0 * minutes
+        self._start = time.perf_counter()
+
+    def __call__(self):
+        if time.perf_counter() - self._start >= self.seconds:
+            self.run.save_checkpoint()
+            self.run.trainer.request_stop(f"wall-clock budget of {self.seconds / 60:g} min used")
+
+    def register(self, trainer, name: str = "wall_clock_budget"):
+        trainer.register_op("post_steps", self)
+
+
 class MappoRun:
     """One training run: build with a config, ``train()``, optionally ``resume()`` first."""
 
     def __init__(self, cfg: TrainConfig, run_dir: str | Path | None = None, progress_bar: bool = True):
         self.cfg = cfg
         torch.manual_seed(cfg.run.seed)
-        torch.set_num_threads(cfg.run.torch_threads)
+        if cfg.run.torch_threads > 0:
+            torch.set_num_threads(cfg.run.torch_threads)
         self.dir = Path(run_dir) if run_dir is not None else Path(cfg.run.run_dir) / run_name(cfg)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.checkpoint_path = self.dir / "checkpoints" / "last.pt"
@@ -101,6 +120,8 @@ class MappoRun:
             "training_stats": TrainingStats(),
             "checkpointer": Checkpointer(self, cfg.run.checkpoint_every_frames),
         }
+        if cfg.run.max_minutes > 0:
+            self.hooks["wall_clock_budget"] = WallClockBudget(self, cfg.run.max_minutes)
         for name, hook in self.hooks.items():
             hook.register(self.trainer, name=name)
 
