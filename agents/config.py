@@ -57,7 +57,9 @@ class RunConfig:
     max_minutes: float = 0.0  # stop (with a checkpoint) after this much wall time; 0 = no limit
     eval_episodes: int = 16
     eval_seconds: float = 10.0
-    torch_threads: int = 0  # 0 = torch's default; physics and torch run in turn, not at once
+    # Torch on one thread: its OpenMP workers spin between calls and starve MuJoCo's thread pool
+    # (2 cores: 410 vs 6,447 collection frames/s with 2 vs 1 torch threads, benchmarks/training.py).
+    torch_threads: int = 1
 
 
 @dataclass

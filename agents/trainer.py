@@ -82,8 +82,7 @@ class MappoRun:
     def __init__(self, cfg: TrainConfig, run_dir: str | Path | None = None, progress_bar: bool = True):
         self.cfg = cfg
         torch.manual_seed(cfg.run.seed)
-        if cfg.run.torch_threads > 0:
-            torch.set_num_threads(cfg.run.torch_threads)
+        torch.set_num_threads(cfg.run.torch_threads)
         self.dir = Path(run_dir) if run_dir is not None else Path(cfg.run.run_dir) / run_name(cfg)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.checkpoint_path = self.dir / "checkpoints" / "last.pt"

@@ -4,7 +4,9 @@
    to the env-only rate at the same N (the same TorchRL env stepped with random actions, no
    policy). Target (issue 5): >= 0.4 with the ``cpu`` preset.
 2. Inference latency of the dual policy for one 50 Hz step (upper MLP + one GTrXL token against
-   cached memory), batch 1, one CPU thread. Target: <= 1 ms.
+   cached memory), batch 1, one CPU thread, through :class:`DeployedPolicy` (plain torch, what a
+   robot loop runs). Target: <= 1 ms.
+3. Collection frames/s (policy + env, no update) with torch on 1 and on 2 threads.
 
     python benchmarks/training.py [--presets cpu,paper] [--worlds 64] [--batches 6]
 """
@@ -21,9 +23,10 @@ from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictSequential
-from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+from torchrl.envs.utils import step_mdp
 
 from jaeger_marl.agents.config import load_config
+from jaeger_marl.agents.deploy import DeployedPolicy
 from jaeger_marl.agents.policy import build_policy
 from jaeger_marl.agents.trainer import MappoRun, make_env
 
@@ -44,6 +47,27 @@ def env_only_rate(cfg, steps: int) -> float:
     return rate
 
 
+def collection_rate(cfg, torch_threads: int, steps: int = 100) -> float:
+    """Frames/s of policy + env (no update) with torch on ``torch_threads`` threads: shows why the
+    trainer keeps torch on one thread next to MuJoCo's pool."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(torch_threads)
+    env = make_env(cfg)
+    policy = build_policy(env, cfg.model)
+    actor = TensorDictSequential(policy.upper, policy.lower)
+    td = env.reset()
+    with torch.no_grad():
+        for _ in range(10):
+            td = step_mdp(env.step(actor(td)))
+        start = time.perf_counter()
+        for _ in range(steps):
+            td = step_mdp(env.step(actor(td)))
+        rate = steps * cfg.run.num_worlds / (time.perf_counter() - start)
+    env.close()
+    torch.set_num_threads(previous)
+    return rate
+
+
 def training_rate(cfg, batches: int, tmp: Path) -> float:
     """Frames/s of the real trainer over ``batches`` batches, after one warm-up batch."""
     warm = load_config(cfg.preset, [f"run.num_worlds={cfg.run.num_worlds}",
@@ -60,21 +84,22 @@ def training_rate(cfg, batches: int, tmp: Path) -> float:
 
 def inference_latency(cfg, repeats: int = 2000) -> float:
     """Seconds per policy step for one robot (batch 1) on one thread, deterministic actions."""
-    threads = torch.get_num_threads()
+    previous = torch.get_num_threads()
     torch.set_num_threads(1)
     env = make_env(cfg, num_worlds=1)
+    task = env.base_env.task
     policy = build_policy(env, cfg.model)
-    actor = TensorDictSequential(policy.upper, policy.lower)
-    td = env.reset()
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(50):
-            actor(td)
-        start = time.perf_counter()
-        for _ in range(repeats):
-            actor(td)
-        latency = (time.perf_counter() - start) / repeats
+    deployed = DeployedPolicy(policy.upper_net, policy.lower_net, task.robot.upper_idx,
+                              task.robot.lower_idx, task.robot.default_pose, task.robot.action_scale)
+    upper, lower = task.upper_obs[0].copy(), task.lower_obs[0].copy()
+    for _ in range(100):
+        deployed.act(upper, lower)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        deployed.act(upper, lower)
+    latency = (time.perf_counter() - start) / repeats
     env.close()
-    torch.set_num_threads(threads)
+    torch.set_num_threads(previous)
     return latency
 
 
@@ -98,7 +123,9 @@ def main() -> int:
         train_rate = training_rate(cfg, args.batches, Path(args.tmp))
         print(f"[{preset}] inference latency ...", flush=True)
         latency = inference_latency(cfg)
-        rows.append((preset, cfg.model.embed_dim, env_rate, train_rate, train_rate / env_rate, latency))
+        collect = {k: collection_rate(cfg, k) for k in (1, 2)}
+        rows.append((preset, cfg.model.embed_dim, env_rate, train_rate, train_rate / env_rate, latency,
+                     collect))
         print(f"[{preset}] env {env_rate:,.0f} f/s, train {train_rate:,.0f} f/s "
               f"(ratio {train_rate / env_rate:.2f}), latency {latency * 1e3:.3f} ms", flush=True)
     lines = [
@@ -111,12 +138,12 @@ def main() -> int:
         "collection, GAE and the PPO update (2 epochs x 4 minibatches).",
         "",
         "| preset | GTrXL width | env-only frames/s | training frames/s | ratio (target >= 0.4) | "
-        "policy step, batch 1, 1 thread (target <= 1 ms) |",
-        "|---|---|---|---|---|---|",
+        "policy step, batch 1, 1 thread (target <= 1 ms) | collection frames/s, torch 1 / 2 threads |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for preset, width, env_rate, train_rate, ratio, latency in rows:
+    for preset, width, env_rate, train_rate, ratio, latency, collect in rows:
         lines.append(f"| {preset} | {width} | {env_rate:,.0f} | {train_rate:,.0f} | {ratio:.2f} | "
-                     f"{latency * 1e3:.3f} ms |")
+                     f"{latency * 1e3:.3f} ms | {collect[1]:,.0f} / {collect[2]:,.0f} |")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
