@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
+import sys
 from pathlib import Path
 
 from .config import available_presets
@@ -53,6 +55,8 @@ def _train(args: argparse.Namespace) -> int:
         cfg = load_config(args.preset, overrides)
         run_dir = Path(args.run_dir) if args.run_dir else None
     run = MappoRun(cfg, run_dir)
+    with (run.dir / "command.txt").open("a") as f:  # every invocation, resumes included
+        f.write(" ".join(shlex.quote(a) for a in ["jaeger-marl", *sys.argv[1:]]) + "\n")
     if args.resume:
         run.resume()
         print(f"resumed {run.dir} at {run.trainer.collected_frames} frames", flush=True)
