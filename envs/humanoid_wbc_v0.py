@@ -12,7 +12,6 @@ values are clipped); PD target = default pose + action_scale * action.
 
 from __future__ import annotations
 
-import functools
 from typing import Any, Optional
 
 import gymnasium

@@ -57,8 +57,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(func=_simulate)
 
     from .agents.cli import add_commands as add_learning_commands
+    from .motion.cli import add_commands as add_motion_commands
 
     add_learning_commands(sub)
+    add_motion_commands(sub)
     return parser
 
 

@@ -61,7 +61,9 @@ class RobotKinematics:
         for b in range(1, model.nbody):  # MuJoCo orders parents before children
             depth[b] = depth[model.body_parentid[b]] + 1
         order = [b for d in range(1, depth.max() + 1) for b in np.flatnonzero(depth == d)]
-        slot = {b: k for k, b in enumerate(order)}  # position of each body in the level-wise stack
+        slot = {b: k for k, b in enumerate(order)}  # position of each body in the output stack
+        within = {b: k for d in range(1, depth.max() + 1)  # position inside its own level
+                  for k, b in enumerate(np.flatnonzero(depth == d))}
         self._order = np.array(order)
         self._slot_of_body = np.array([slot.get(b, -1) for b in range(model.nbody)])
         rot_local = np.array([self._quat_mat(model.body_quat[b]) for b in range(model.nbody)])
@@ -72,12 +74,13 @@ class RobotKinematics:
             k = np.array([_skew(axis[b]) for b in bodies])
             r = rot_local[bodies]
             self._levels.append(dict(
-                parent=torch.as_tensor([slot[model.body_parentid[b]] for b in bodies]),
+                parent=torch.as_tensor([within[model.body_parentid[b]] for b in bodies]),
                 angle=torch.as_tensor(angle_col[bodies]),
                 rot=as_t(r), rot_k=as_t(r @ k), rot_k2=as_t(r @ k @ k),
                 # body origin in the parent frame: pos + R_local (anchor - R_hinge anchor)
                 pos=as_t(model.body_pos[bodies] + np.einsum("bij,bj->bi", r, anchor[bodies])),
-                anchor=as_t(anchor[bodies]),
+                # hinges whose axis passes through the body origin (all of H1/H1-2) skip the anchor term
+                anchor=as_t(anchor[bodies]) if np.any(anchor[bodies]) else None,
             ))
 
     @staticmethod
@@ -104,21 +107,26 @@ class RobotKinematics:
         """
         batch = dof_pos.shape[0]
         angles = torch.cat([dof_pos, dof_pos.new_zeros(batch, 1)], dim=1)
-        pos, rot = root_pos[:, None], root_rot[:, None]
-        for lv in self._levels:
+        pos, rot = [root_pos[:, None]], [root_rot[:, None]]
+        for lv in self._levels:  # a level's parents all sit in the level before it
             theta = angles[:, lv["angle"]]
             s, c1 = torch.sin(theta)[..., None, None], (1.0 - torch.cos(theta))[..., None, None]
             local = lv["rot"] + s * lv["rot_k"] + c1 * lv["rot_k2"]  # R_local R_hinge(theta)
-            offset = lv["pos"] - (local @ lv["anchor"][..., None])[..., 0]
-            parent_rot, parent_pos = rot[:, lv["parent"]], pos[:, lv["parent"]]
-            pos = torch.cat([pos, parent_pos + (parent_rot @ offset[..., None])[..., 0]], dim=1)
-            rot = torch.cat([rot, parent_rot @ local], dim=1)
-        return pos, rot
+            offset = lv["pos"] if lv["anchor"] is None else lv["pos"] - _matvec(local, lv["anchor"])
+            parent_rot, parent_pos = rot[-1][:, lv["parent"]], pos[-1][:, lv["parent"]]
+            pos.append(parent_pos + _matvec(parent_rot, offset))
+            rot.append(parent_rot @ local)
+        return torch.cat(pos, dim=1), torch.cat(rot, dim=1)
 
     def points(self, root_pos, root_rot, dof_pos, body_idx, offsets):
         """World positions (B, P, 3) of points fixed on bodies: ``offsets`` (P, 3) in body frames."""
         pos, rot = self.forward(root_pos, root_rot, dof_pos)
-        return pos[:, body_idx] + (rot[:, body_idx] @ offsets[..., None])[..., 0]
+        return pos[:, body_idx] + _matvec(rot[:, body_idx], offsets)
+
+
+def _matvec(mat, vec):
+    """(..., 3, 3) @ (..., 3) by broadcasting; faster than batched 3x3 GEMMs on CPU."""
+    return (mat * vec[..., None, :]).sum(-1)
 
 
 def rotation_6d_to_matrix(x):

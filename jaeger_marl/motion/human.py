@@ -68,13 +68,6 @@ class HumanMotion:
             raise ValueError(f"{self.source}: motion {self.name!r} has no joint {name!r} "
                              f"(has {list(self.joint_names)})") from None
 
-    def require(self, names: Sequence[str]) -> None:
-        """Raise a ValueError naming the file and every missing joint."""
-        missing = [n for n in names if n not in self.joint_names]
-        if missing:
-            raise ValueError(f"{self.source}: motion {self.name!r} lacks joints {missing} needed for "
-                             f"retargeting")
-
     def frames(self, start: int, stop: int, name: str | None = None) -> "HumanMotion":
         """A sub-clip [start, stop)."""
         return HumanMotion(name or self.name, self.fps, self.positions[start:stop],

@@ -80,12 +80,21 @@ def matrix_to_quat(rot: np.ndarray) -> np.ndarray:
     return np.where(q[..., :1] < 0, -q, q)
 
 
-def frame_from_axes(x_hint: np.ndarray, z_axis: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) right-handed frames with columns (x, y, z): z along ``z_axis``, x nearest ``x_hint``."""
-    z = z_axis / np.linalg.norm(z_axis, axis=-1, keepdims=True)
-    x = x_hint - np.sum(x_hint * z, axis=-1, keepdims=True) * z
-    x = x / np.linalg.norm(x, axis=-1, keepdims=True)
-    return np.stack([x, np.cross(z, x), z], axis=-1)
+def orthonormal_frame(primary: np.ndarray, hint: np.ndarray, axes: str = "zx") -> np.ndarray:
+    """(..., 3, 3) right-handed frames (columns = axes x, y, z) built from two directions.
+
+    ``axes[0]`` points exactly along ``primary``; ``axes[1]`` is the part of ``hint`` orthogonal
+    to it; the third axis completes the frame.
+    """
+    i, j = (AXES.index(a) for a in axes)
+    a = primary / np.linalg.norm(primary, axis=-1, keepdims=True)
+    b = hint - np.sum(hint * a, axis=-1, keepdims=True) * a
+    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
+    cols = [None, None, None]
+    cols[i], cols[j] = a, b
+    k = 3 - i - j
+    cols[k] = np.cross(cols[(k + 1) % 3], cols[(k + 2) % 3])
+    return np.stack(cols, axis=-1)
 
 
 def yaw_of(vec_xy: np.ndarray) -> np.ndarray:

@@ -11,19 +11,19 @@ On-disk format (one ``.npz`` per library; all clips concatenated along time)::
     root_pos     (T, 3) float        pelvis position, world frame, m
     root_quat    (T, 4) float        pelvis orientation, (w, x, y, z)
 
-Derived per frame at load: root linear velocity in the heading (yaw) frame, yaw rate, roll, pitch.
+Derived per frame at load (finite differences, not stored): root linear and angular velocity in
+the world frame, root linear velocity in the heading (yaw) frame, yaw rate, roll, pitch.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
+from ..atomic import atomic_write
 from ..math import quat_to_rpy
 
 REQUIRED = ("robot", "joint_names", "clip_names", "clip_lengths", "fps", "dof_pos", "root_pos", "root_quat")
@@ -87,14 +87,24 @@ class MotionLibrary:
         self._derive_root_motion()
 
     def _derive_root_motion(self) -> None:
-        """Heading-frame root velocity, yaw rate, roll and pitch per frame (finite differences)."""
+        """Root velocities (world and heading frame), yaw rate, roll and pitch per frame."""
         rpy = quat_to_rpy(self.root_quat)
         self.roll, self.pitch, yaw = rpy[:, 0], rpy[:, 1], rpy[:, 2]
         self.lin_vel_heading = np.zeros((len(self.dof_pos), 2))
         self.yaw_rate = np.zeros(len(self.dof_pos))
+        self.root_lin_vel = np.zeros((len(self.dof_pos), 3))
+        self.root_ang_vel = np.zeros((len(self.dof_pos), 3))
         for start, n, fps in zip(self.start, self.length, self.fps):
             sl = slice(start, start + n)
-            vel = np.gradient(self.root_pos[sl, :2], axis=0) * fps
+            self.root_lin_vel[sl] = np.gradient(self.root_pos[sl], axis=0) * fps
+            # q and -q are the same rotation: flip signs so consecutive quaternions agree
+            q = self.root_quat[sl].copy()
+            flips = np.concatenate([[1.0], np.cumprod(np.where((q[1:] * q[:-1]).sum(1) < 0, -1.0, 1.0))])
+            q *= flips[:, None]
+            dq = np.gradient(q, axis=0) * fps
+            w, v, dw, dv = q[:, :1], q[:, 1:], dq[:, :1], dq[:, 1:]
+            self.root_ang_vel[sl] = 2.0 * (w * dv - dw * v + np.cross(v, dv))  # 2 (dq q*) vector part
+            vel = self.root_lin_vel[sl, :2]
             c, s = np.cos(yaw[sl]), np.sin(yaw[sl])
             self.lin_vel_heading[sl, 0] = c * vel[:, 0] + s * vel[:, 1]
             self.lin_vel_heading[sl, 1] = -s * vel[:, 0] + c * vel[:, 1]
@@ -120,19 +130,10 @@ class MotionLibrary:
     # --------------------------------------------------------------------------- files
     def save(self, path: str | Path) -> None:
         """Write atomically (temp file + rename), so an interrupted save never leaves a broken file."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, robot=np.array(self.robot), joint_names=np.array(self.joint_names),
-                         clip_names=np.array(self.names), clip_lengths=self.length, fps=self.fps,
-                         dof_pos=self.dof_pos, root_pos=self.root_pos, root_quat=self.root_quat)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_write(path) as f:
+            np.savez(f, robot=np.array(self.robot), joint_names=np.array(self.joint_names),
+                     clip_names=np.array(self.names), clip_lengths=self.length, fps=self.fps,
+                     dof_pos=self.dof_pos, root_pos=self.root_pos, root_quat=self.root_quat)
 
     @classmethod
     def load(cls, path: str | Path) -> "MotionLibrary":

@@ -3,9 +3,10 @@
 A canonical 22-joint body (arms hanging, ~1.7 m, proportions close to the SMPL neutral mean) is
 posed by joint rotations that are smooth functions of time and pushed through forward kinematics.
 A clip is a sequence of segments; each segment pairs a lower-body behaviour (idle, walk forward,
-walk sideways, turn on the spot, squat) with an upper-body one (natural swing, arm swings, reach,
-wave). Segments cross-fade over ``BLEND`` seconds so joint angles stay C1 across boundaries.
-The pelvis height is set every frame so the lowest foot point touches z = 0.
+walk sideways, turn on the spot, squat, bend down to pick up) with an upper-body one (natural
+swing, arm swings, reach, wave, carry with both hands). Segments cross-fade over ``BLEND`` seconds so joint angles stay C1 across boundaries.
+Each segment also draws a posture (stance width, toe-out, soft knees, pelvis tilt, lean). The
+pelvis height is set every frame so the lowest foot point touches z = 0.
 
 Frames are x forward, y left, z up (metres). Angles below are in radians; "flex" moves the far
 end of a segment forward: hip/shoulder flexion, forward spine bend, knee/elbow bend, ankle
@@ -47,8 +48,8 @@ def _rest_offsets() -> np.ndarray:
 
 
 REST_OFFSETS = _rest_offsets()
-LOWER_BEHAVIOURS = ("idle", "walk", "sidestep", "turn", "squat")
-UPPER_BEHAVIOURS = ("natural", "arm_swing", "reach", "wave")
+LOWER_BEHAVIOURS = ("idle", "walk", "sidestep", "turn", "squat", "pick_up")
+UPPER_BEHAVIOURS = ("natural", "arm_swing", "reach", "wave", "carry")
 
 
 @dataclass
@@ -74,7 +75,7 @@ class _Pose:
 # flexing a downward limb forward is a negative rotation about y; abduction is about +x on the
 # left and -x on the right.
 def _set(pose: _Pose, joint: str, twist=0.0, flex=0.0, abduct=0.0, t=slice(None)) -> None:
-    down = joint not in ("Spine1", "Spine2", "Spine3", "Neck", "Head", "L_Knee", "R_Knee",
+    down = joint not in ("Pelvis", "Spine1", "Spine2", "Spine3", "Neck", "Head", "L_Knee", "R_Knee",
                          "L_Elbow", "R_Elbow")
     side = -1.0 if joint.startswith("R_") else 1.0
     a = pose.angles[joint]
@@ -100,6 +101,20 @@ def _lower(kind: str, t: np.ndarray, rng: np.random.Generator) -> _Pose:
             _set(pose, f"{s}_Ankle", flex=0.75 * a)  # dorsiflex keeps the foot flat
         _set(pose, "Spine1", flex=0.35 * a)
         return pose
+    if kind == "pick_up":  # hip hinge: the pelvis tips forward, knees bend, the spine curls
+        freq = rng.uniform(0.12, 0.3)
+        a = 0.5 * (1 - np.cos(2 * np.pi * freq * t + rng.uniform(0, 2 * np.pi)))
+        tilt, knee, curl = a * rng.uniform(0.3, 1.0), a * rng.uniform(0.1, 1.6), a * rng.uniform(0.1, 0.7)
+        thigh = 0.5 * knee  # thighs swing forward half as much as the knees bend
+        _set(pose, "Pelvis", flex=tilt)
+        for s in ("L", "R"):
+            _set(pose, f"{s}_Hip", flex=tilt + thigh, abduct=0.1 * a)
+            _set(pose, f"{s}_Knee", flex=knee)
+            _set(pose, f"{s}_Ankle", flex=knee - thigh)  # shank pitch undone: foot flat
+        for j, share in (("Spine1", 0.4), ("Spine2", 0.35), ("Spine3", 0.25)):
+            _set(pose, j, flex=share * curl)
+        _set(pose, "Neck", flex=-0.3 * (tilt + curl))  # keep looking ahead
+        return pose
     freq = rng.uniform(0.8, 1.05)  # strides per second
     phase = 2 * np.pi * freq * t + rng.uniform(0, 2 * np.pi)
     for s, sgn in (("L", 1.0), ("R", -1.0)):
@@ -123,6 +138,20 @@ def _lower(kind: str, t: np.ndarray, rng: np.random.Generator) -> _Pose:
     for s, sgn in (("L", 1.0), ("R", -1.0)):  # natural counter-swing of the arms
         _set(pose, f"{s}_Shoulder", flex=-sgn * 0.3 * np.sin(phase), abduct=0.08)
         _set(pose, f"{s}_Elbow", flex=0.35 + 0.15 * np.sin(phase * sgn))
+    return pose
+
+
+def _posture(pose: _Pose, rng: np.random.Generator) -> _Pose:
+    """Per-segment style offsets (stance width, toe-out, soft knees, pelvis tilt, lean), so the
+    body is not always the same upright figure; legs are compensated to keep the feet flat."""
+    tilt, knee = rng.uniform(-0.1, 0.25), rng.uniform(0.0, 0.25)
+    _set(pose, "Pelvis", flex=tilt)
+    for s in ("L", "R"):
+        _set(pose, f"{s}_Hip", flex=tilt + 0.5 * knee, abduct=rng.uniform(0.0, 0.15),
+             twist=rng.uniform(-0.1, 0.35))
+        _set(pose, f"{s}_Knee", flex=knee)
+        _set(pose, f"{s}_Ankle", flex=0.5 * knee)
+    _set(pose, "Spine2", flex=rng.uniform(-0.1, 0.3))
     return pose
 
 
@@ -164,6 +193,13 @@ def _upper(kind: str, t: np.ndarray, rng: np.random.Generator, base: _Pose) -> _
         bend = _smooth_keys(t, np.r_[0.0, rng.uniform(0.0, 0.9, max(1, n - 2)), 0.0][:, None], rng)[:, 0]
         for j, share in (("Spine1", 0.4), ("Spine2", 0.35), ("Spine3", 0.25)):
             _set(pose, j, flex=share * bend)
+    elif kind == "carry":  # both hands in front, as if holding a box
+        n = max(3, int((t[-1] - t[0]) / 1.5))
+        path = _smooth_keys(t, np.column_stack([rng.uniform(0.2, 1.6, n), rng.uniform(0.2, 1.4, n),
+                                                rng.uniform(-0.1, 0.8, n)]), rng)
+        for s in ("L", "R"):
+            _set(pose, f"{s}_Shoulder", flex=path[:, 0], abduct=path[:, 2], twist=-0.3 * path[:, 2])
+            _set(pose, f"{s}_Elbow", flex=path[:, 1])
     else:  # wave with one hand overhead, the other hanging
         s = rng.choice(["L", "R"])
         ph = 2 * np.pi * rng.uniform(1.0, 2.0) * t
@@ -219,7 +255,7 @@ def procedural_motion(duration: float = 10.0, *, fps: float = 50.0, seed: int = 
     while start < t[-1]:
         length = rng.uniform(*segment_seconds)
         kinds = (str(rng.choice(lower)), str(rng.choice(upper)))
-        seg = _upper(kinds[1], t, rng, _lower(kinds[0], t, rng))
+        seg = _upper(kinds[1], t, rng, _posture(_lower(kinds[0], t, rng), rng))
         names.append("+".join(kinds))
         if pose is None:
             pose = seg

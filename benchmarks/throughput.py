@@ -1,0 +1,532 @@
+"""Throughput of BatchSim against the raw physics limit of the same model, measured in one run.
+
+Why: BatchSim promises "no Python in the physics inner loop". The honest test of that promise is a
+ratio, not an absolute number: policy-steps/s of ``BatchSim.step`` (plus the env-side work of
+resetting fallen worlds) over the policy-steps/s of the bare ``mujoco.rollout`` call that does the
+same physics on the same compiled model and per-world model list with no env work at all. Both are
+timed in the same process, interleaved, so machine noise hits both alike.
+
+Every measurement is a *row kind*: a named function that takes a :class:`Setup` (one cell: robot,
+N worlds, threads, randomisation, with its BatchSim already built) and returns a :class:`Stepper`.
+To add a row (e.g. an env front-end), write such a function and append it to ``ROW_KINDS``.
+
+    python benchmarks/throughput.py --robot all
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import itertools
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+
+from jaeger_marl.robots import ROBOT_NAMES, get_robot
+from jaeger_marl.sim import BatchSim, Randomization
+
+HERE = Path(__file__).resolve().parent
+DEFAULT_OUT = HERE / "results" / "throughput.md"
+TARGET_RATIO, TARGET_WORLDS, TARGET_THREADS = 0.9, 64, 2  # the issue's acceptance point
+RANDOMIZED_CELL = (64, 2)  # (N, threads) of the extra row with the paper's randomisation on
+TARGET_BANK = 64  # distinct random target batches, cycled (so the policy's RNG is not timed)
+WARMUP_ROBOT_SECONDS = 3.0  # BatchSim warm-up; open-loop worlds fall about once per 1.5 s
+FALL_FRACTION = 0.5  # a world is fallen when its base is below this fraction of standing height
+
+
+# ------------------------------------------------------------------------------------ cells
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One point of the grid: which robot, how many worlds, how many threads, randomisation."""
+
+    robot: str
+    worlds: int
+    threads: int
+    randomize: bool
+
+
+@dataclass
+class Setup:
+    """What every row kind of one cell shares: the BatchSim (its compiled scene and per-world
+    model list are the limit's too), a bank of random PD targets and the limit's call length."""
+
+    cell: Cell
+    sim: BatchSim
+    targets: np.ndarray  # [TARGET_BANK, N, dof] PD targets around the default pose, rad
+    limit_steps: int  # K: policy steps per rollout call of the rollout-only rows
+    seed: int
+
+
+@dataclass
+class Stepper:
+    """One unit of timed work. ``step()`` does it and returns how many world policy steps it
+    covered (N for one BatchSim.step, N*K for one K-step rollout call)."""
+
+    step: Callable[[], int]
+    notes: Callable[[], str] = lambda: ""  # free text for the table's notes column
+    close: Callable[[], None] = lambda: None
+    warmup_calls: int = 1  # at least this many untimed calls before timing
+
+
+@dataclass(frozen=True)
+class RowKind:
+    name: str
+    build: Callable[[Setup], Stepper]
+    what: str  # one line for the results file: what exactly is timed
+
+
+def make_setup(cell: Cell, limit_steps: int, seed: int) -> Setup:
+    """Build the cell's BatchSim and its random targets: default pose + action_scale * U(-1, 1),
+    as ``jaeger-marl simulate`` does."""
+    robot = get_robot(cell.robot)
+    randomization = Randomization() if cell.randomize else Randomization.off()
+    sim = BatchSim(robot, cell.worlds, nthread=cell.threads, randomization=randomization, seed=seed)
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-1.0, 1.0, size=(TARGET_BANK, cell.worlds, robot.num_dof))
+    targets = robot.default_pose + robot.action_scale * actions
+    return Setup(cell, sim, targets, limit_steps, seed)
+
+
+# ------------------------------------------------------------------------------- row kinds
+
+
+def rollout_nthread(threads: int) -> int:
+    """The ``Rollout(nthread=...)`` BatchSim uses for ``threads``: 1 means the calling thread (0)."""
+    return 0 if threads == 1 else threads
+
+
+def standing_state(sim: BatchSim) -> np.ndarray:
+    """[N, nstate] full-physics state of every world standing at the default pose, at rest."""
+    m = sim.model
+    data = mujoco.MjData(m)
+    data.qpos[:] = sim.default_qpos()
+    state = np.empty(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    mujoco.mj_getState(m, data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    return np.tile(state, (sim.num_worlds, 1))
+
+
+def resets_note(sim: BatchSim, count: dict[str, int]) -> str:
+    """Falls per world and second of robot time, warm-up included: the physics regime measured."""
+    robot_seconds = sim.num_worlds * sim.policy_dt * max(1, count["steps"])
+    return f"{count['resets'] / robot_seconds:.2f} resets per world-second"
+
+
+def rollout_stepper(setup: Setup, steps_per_call: int, random_targets: bool = False) -> Stepper:
+    """Bare ``Rollout.rollout`` calls over all worlds into preallocated outputs, checks skipped:
+    physics and nothing else. Each call covers ``steps_per_call`` policy steps and continues
+    from the previous call's last state.
+
+    Constant control (the default pose): every K policy steps all worlds restart standing; with
+    ``steps_per_call = K`` this is the physics limit. ``random_targets``: one call per policy step
+    with BatchSim's targets, and a fallen world restarts standing: BatchSim's physics regime
+    with none of its work, so BatchSim / this isolates the env work.
+    """
+    sim, k = setup.sim, setup.limit_steps
+    if k % steps_per_call or (random_targets and steps_per_call != 1):
+        raise ValueError(f"K = {k} must be a multiple of {steps_per_call} policy steps per call; "
+                         "random targets need one call per policy step")
+    m, n, nstep = sim.model, sim.num_worlds, sim.nsub * steps_per_call
+    pool = mujoco.rollout.Rollout(nthread=rollout_nthread(setup.cell.threads))
+    datas = [mujoco.MjData(m) for _ in range(setup.cell.threads)]
+    standing = standing_state(sim)
+    state0 = standing.copy()
+    control = np.tile(sim.robot.default_pose, (n, nstep, 1))
+    state = np.empty((n, nstep, standing.shape[1]))
+    sensordata = np.empty((n, nstep, m.nsensordata))
+    base_z = 1 + 2  # FULLPHYSICS state = [time, qpos (x, y, z, ...), ...]
+    fall_height = FALL_FRACTION * sim.robot.base_height
+    calls_per_restart, calls = k // steps_per_call, itertools.count()
+    count = {"steps": 0, "resets": 0}
+
+    def step() -> int:
+        call = next(calls)
+        if random_targets:
+            control[:] = setup.targets[call % len(setup.targets)][:, None, :]
+        elif call % calls_per_restart == 0:
+            state0[:] = standing
+        pool.rollout(sim.models, datas, state0, control, skip_checks=True, nstep=nstep,
+                     state=state, sensordata=sensordata)
+        if random_targets or calls_per_restart > 1:
+            state0[:] = state[:, -1]
+        if random_targets:
+            fallen = state0[:, base_z] < fall_height
+            state0[fallen] = standing[fallen]
+            count["steps"] += 1
+            count["resets"] += int(fallen.sum())
+        return n * steps_per_call
+
+    if not random_targets:
+        return Stepper(step=step, close=pool.close)
+    return Stepper(step=step, close=pool.close, notes=lambda: resets_note(sim, count),
+                   warmup_calls=int(WARMUP_ROBOT_SECONDS / sim.policy_dt))
+
+
+def physics_limit(setup: Setup) -> Stepper:
+    """The reference: K policy steps of constant control in a single call."""
+    return rollout_stepper(setup, setup.limit_steps)
+
+
+def rollout_per_policy_step(setup: Setup) -> Stepper:
+    """Diagnostic: the limit's physics cut into one call per policy step, as any env must.
+    Limit -> this = the price of a thread-pool round trip (and a cold solver warm start) per
+    step, which BatchSim cannot avoid."""
+    return rollout_stepper(setup, 1)
+
+
+def rollout_random_targets(setup: Setup) -> Stepper:
+    """Diagnostic: one call per policy step with BatchSim's random targets and fall restarts.
+    This -> BatchSim = BatchSim's own work (target bookkeeping, reads, checks, resets)."""
+    return rollout_stepper(setup, 1, random_targets=True)
+
+
+def batchsim_step(setup: Setup) -> Stepper:
+    """``BatchSim.step`` with random targets, then reset of fallen worlds, as the CLI does."""
+    sim = setup.sim
+    fall_height = FALL_FRACTION * sim.robot.base_height
+    count = {"steps": 0, "resets": 0}
+
+    def step() -> int:
+        sim.step(setup.targets[count["steps"] % len(setup.targets)])
+        count["steps"] += 1
+        fallen = np.flatnonzero(sim.base_pos[:, 2] < fall_height)
+        if fallen.size:
+            sim.reset(fallen)
+            count["resets"] += fallen.size
+        return sim.num_worlds
+
+    # Warm up for WARMUP_ROBOT_SECONDS of robot time: past the first falls, so the timed steps see
+    # the steady fall-and-reset cycle at every N (not only the standing start at large N).
+    return Stepper(step=step, notes=lambda: resets_note(sim, count),
+                   warmup_calls=int(WARMUP_ROBOT_SECONDS / sim.policy_dt))
+
+
+REFERENCE = RowKind(
+    "physics limit", physics_limit,
+    "one `Rollout(nthread).rollout` call over the N worlds for decimation x K substeps, constant "
+    "control = default pose, from the standing state; preallocated state/sensordata outputs, "
+    "`skip_checks=True`; the cell's `sim.model` and `sim.models`")
+ROW_KINDS: list[RowKind] = [
+    RowKind("BatchSim", batchsim_step,
+            "`BatchSim.step(targets)` with random targets around the default pose, then "
+            "`sim.reset(fallen)` for worlds whose base is below half the standing height "
+            "(env work that counts)"),
+    RowKind("rollout per step", rollout_per_policy_step,
+            "diagnostic: the limit's constant-control physics as K chained calls of one policy "
+            "step (decimation substeps) each, no env work; its gap to the limit is the cost of one "
+            "thread-pool round trip per policy step, which every front-end pays"),
+    RowKind("rollout per step (random targets + falls)", rollout_random_targets,
+            "diagnostic: chained one-step calls driven by BatchSim's random targets, a fallen "
+            "world's state set back to standing in numpy, no other work; BatchSim's physics "
+            "regime without BatchSim, so BatchSim / this = BatchSim's own overhead, and this / "
+            "rollout per step = the extra physics cost of random targets and falls"),
+]
+
+
+# ---------------------------------------------------------------------------------- timing
+
+
+def run_for(stepper: Stepper, seconds: float, min_calls: int = 1) -> tuple[int, float]:
+    """Call ``stepper.step`` until ``seconds`` of wall time have passed and at least ``min_calls``
+    calls were made; return (world policy steps done, elapsed seconds)."""
+    done, calls, start = 0, 0, time.perf_counter()
+    while True:
+        done += stepper.step()
+        calls += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds and calls >= min_calls:
+            return done, elapsed
+
+
+@dataclass
+class Measured:
+    rates: list[float] = field(default_factory=list)  # world policy steps / s, one per round
+
+    @property
+    def rate(self) -> float:
+        """Best round: other load on the machine only ever slows a CPU-bound loop down."""
+        return float(max(self.rates))
+
+
+def measure_cell(setup: Setup, kinds: list[RowKind], seconds: float, rounds: int,
+                 warmup: float) -> dict[str, tuple[Measured, str]]:
+    """Warm every stepper up, then time them in ``rounds`` interleaved rounds of
+    ``seconds / rounds`` each, so slow drifts of the machine affect all kinds alike."""
+    steppers = {kind.name: kind.build(setup) for kind in kinds}
+    try:
+        for stepper in steppers.values():
+            run_for(stepper, warmup, stepper.warmup_calls)
+        results = {name: Measured() for name in steppers}
+        for _ in range(rounds):
+            for name, stepper in steppers.items():
+                done, elapsed = run_for(stepper, seconds / rounds)
+                results[name].rates.append(done / elapsed)
+        return {name: (results[name], steppers[name].notes()) for name in steppers}
+    finally:
+        for stepper in steppers.values():
+            stepper.close()
+
+
+class LoadMeter:
+    """How many cores *other* processes kept busy between construction and :meth:`cores`.
+
+    Why: on a shared machine a throughput number is only meaningful next to the load it was
+    measured under; this reads /proc/stat (all CPU time) minus this process's own CPU time.
+    """
+
+    def __init__(self):
+        self._start = self._sample()
+
+    @staticmethod
+    def _sample() -> Optional[tuple[float, float, float]]:
+        try:
+            fields = [float(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+        except (OSError, ValueError):
+            return None
+        busy = sum(fields[:3]) + sum(fields[5:8])  # user nice system, irq softirq steal
+        own = sum(os.times()[:2])
+        return busy / os.sysconf("SC_CLK_TCK"), own, time.perf_counter()
+
+    def cores(self) -> Optional[float]:
+        end = self._sample()
+        if self._start is None or end is None:
+            return None
+        (b0, o0, t0), (b1, o1, t1) = self._start, end
+        return max(0.0, ((b1 - b0) - (o1 - o0)) / max(t1 - t0, 1e-9))
+
+
+# ----------------------------------------------------------------------------------- report
+
+
+@dataclass
+class Row:
+    cell: Cell
+    kind: str
+    rate: float
+    limit: float
+    notes: str
+    other_load: Optional[float] = None  # cores used by other processes during the cell
+
+    @property
+    def ratio(self) -> float:
+        return self.rate / self.limit
+
+
+def machine() -> str:
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{cpu}, {os.cpu_count()} logical cores ({usable} usable)"
+
+
+def git_revision() -> str:
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, check=True,
+                             capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "jaeger_marl"], cwd=HERE,
+                               check=True, capture_output=True, text=True).stdout.strip()
+        return rev + (" (jaeger_marl/ modified)" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def header(args: argparse.Namespace, command: str) -> list[str]:
+    robots = [get_robot(r) for r in args.robots]
+    timing = ", ".join(f"{r.name} {r.sim_dt:g} s x {r.decimation}" for r in robots)
+    return [
+        "# BatchSim throughput vs the raw physics limit",
+        "",
+        f"- command: `{command}`",
+        f"- date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M UTC}; "
+        f"git {git_revision()}",
+        f"- machine: {machine()}; Python {platform.python_version()}, mujoco {mujoco.__version__}, "
+        f"numpy {np.__version__}",
+        f"- policy-steps/s = world policy steps per second (N x policy steps / wall time). One policy "
+        f"step = decimation substeps ({timing}), i.e. 50 Hz.",
+        f"- physics limit: {REFERENCE.what}; K = {args.limit_steps}.",
+        *[f"- {kind.name}: {kind.what}." for kind in args.kinds],
+        "- ratio = policy-steps/s / physics limit of the same cell. Randomisation is off in every "
+        f"row except the one marked `paper`: `Randomization()` at N={RANDOMIZED_CELL[0]}, "
+        f"{RANDOMIZED_CELL[1]} threads (its limit uses the same randomised per-world models).",
+        f"- each number: the best of {args.rounds} interleaved rounds of {args.seconds / args.rounds:.2f} s "
+        f"after a warm-up of {args.warmup:g} s per row (BatchSim: at least {WARMUP_ROBOT_SECONDS:g} s "
+        f"of robot time, so its worlds are in the steady fall-and-reset cycle); flat terrain; "
+        f"seed {args.seed}.",
+        "- other load: cores kept busy by *other* processes during the cell (/proc/stat minus this "
+        f"process). Each cell waits for other load < {args.quiet_load:g} cores (at most "
+        f"{args.quiet_timeout:g} s) and is re-measured up to {args.retries} times while it was "
+        "higher, keeping the quietest attempt; on a loaded cell the numbers, the 2-thread ones "
+        "most, are depressed.",
+        "",
+    ]
+
+
+def table(rows: list[Row]) -> list[str]:
+    lines = ["| N | threads | randomisation | measured | policy-steps/s | physics limit | ratio "
+             "| other load | notes |",
+             "|---:|---:|---|---|---:|---:|---:|---:|---|"]
+    for r in rows:
+        load = "?" if r.other_load is None else f"{r.other_load:.2f}"
+        lines.append(f"| {r.cell.worlds} | {r.cell.threads} | {'paper' if r.cell.randomize else 'off'} "
+                     f"| {r.kind} | {r.rate:,.0f} | {r.limit:,.0f} | {r.ratio:.2f} | {load} "
+                     f"| {r.notes} |")
+    return lines
+
+
+def verdicts(rows: list[Row]) -> list[str]:
+    """The issue's target, per robot: BatchSim >= 0.9 of the limit at N=64, 2 threads, no DR."""
+    out = []
+    for r in rows:
+        c = r.cell
+        if (r.kind == "BatchSim" and c.worlds == TARGET_WORLDS and c.threads == TARGET_THREADS
+                and not c.randomize):
+            met = "met" if r.ratio >= TARGET_RATIO else "NOT met"
+            load = "" if r.other_load is None else f" (other load {r.other_load:.2f} cores)"
+            out.append(f"- {c.robot}: BatchSim / limit at N={TARGET_WORLDS}, {TARGET_THREADS} threads "
+                       f"= {r.ratio:.2f} -> target >= {TARGET_RATIO} {met}{load}")
+    return out
+
+
+# ------------------------------------------------------------------------------------- main
+
+
+def cells(robot: str, worlds: list[int], threads: list[int]) -> list[Cell]:
+    grid = [Cell(robot, n, t, False) for n in worlds for t in threads]
+    return grid + [Cell(robot, *RANDOMIZED_CELL, True)]
+
+
+def int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}")
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
+    return values
+
+
+def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
+    kinds = {k.name: k for k in ROW_KINDS}
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--robot", default="all", choices=(*ROBOT_NAMES, "all"))
+    p.add_argument("--worlds", type=int_list, default=[1, 16, 64, 256], help="e.g. 1,16,64,256")
+    p.add_argument("--threads", type=int_list, default=[1, 2], help="e.g. 1,2")
+    p.add_argument("--seconds", type=float, default=1.5, help="timed wall seconds per row and cell")
+    p.add_argument("--rounds", type=int, default=5, help="interleaved rounds the seconds are split in")
+    p.add_argument("--warmup", type=float, default=0.3, help="untimed seconds per row before timing")
+    p.add_argument("--limit-steps", type=int, default=50,
+                   help="K: policy steps per rollout call of the limit (50 = 1 s of robot time)")
+    p.add_argument("--kinds", default=",".join(kinds),
+                   help=f"comma-separated row kinds besides the limit; any of: {', '.join(kinds)}")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet-load", type=float, default=0.15,
+                   help="before each cell wait until other processes use fewer cores than this")
+    p.add_argument("--quiet-timeout", type=float, default=60.0, help="longest such wait, s")
+    p.add_argument("--retries", type=int, default=2,
+                   help="re-measure a cell this often while other load exceeded --quiet-load")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="markdown file, overwritten")
+    args = p.parse_args(argv)
+    args.robots = list(ROBOT_NAMES) if args.robot == "all" else [args.robot]
+    try:
+        args.kinds = [kinds[name.strip()] for name in args.kinds.split(",") if name.strip()]
+    except KeyError as exc:
+        p.error(f"unknown row kind {exc}; choose from {', '.join(kinds)}")
+    if (args.seconds <= 0 or args.rounds < 1 or args.limit_steps < 1 or args.warmup < 0
+            or args.retries < 0 or args.quiet_timeout < 0):
+        p.error("--seconds and --limit-steps must be positive, --rounds >= 1, "
+                "--warmup, --retries and --quiet-timeout >= 0")
+    return args
+
+
+def wait_for_quiet(threshold: float, timeout: float) -> Optional[float]:
+    """Wait (at most ``timeout`` s) until other processes use fewer than ``threshold`` cores over a
+    one-second window; returns the last window's load. Why: on a shared machine a cell measured
+    while someone else's tests run says nothing about BatchSim."""
+    deadline, told = time.perf_counter() + timeout, False
+    while True:
+        meter = LoadMeter()
+        time.sleep(1.0)
+        load = meter.cores()
+        if load is None or load < threshold or time.perf_counter() >= deadline:
+            return load
+        if not told:
+            print(f"  waiting for other processes ({load:.2f} cores busy) to quieten down...",
+                  flush=True)
+            told = True
+
+
+def run_cell(cell: Cell, args: argparse.Namespace) -> list[Row]:
+    """Measure one cell; if other processes loaded the machine meanwhile, try again (up to
+    ``--retries`` times) and keep the quietest attempt."""
+    best: Optional[list[Row]] = None
+    for _ in range(1 + args.retries):
+        wait_for_quiet(args.quiet_load, args.quiet_timeout)
+        setup = make_setup(cell, args.limit_steps, args.seed)
+        load = LoadMeter()
+        try:
+            measured = measure_cell(setup, [REFERENCE, *args.kinds], args.seconds, args.rounds,
+                                    args.warmup)
+        finally:
+            setup.sim.close()
+        other = load.cores()
+        limit = measured[REFERENCE.name][0].rate
+        rows = [Row(cell, kind.name, measured[kind.name][0].rate, limit, measured[kind.name][1],
+                    other) for kind in args.kinds]
+        if best is None or (other or 0.0) < (best[0].other_load or 0.0):
+            best = rows
+        if other is None or other < args.quiet_load:
+            break
+    return best
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    args = parse_args(argv)
+    given = sys.argv[1:] if argv is None else argv
+    command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *given])
+    lines = header(args, command)
+    all_rows: list[Row] = []
+    print("\n".join(lines), flush=True)
+    for robot in args.robots:
+        rows: list[Row] = []
+        grid = cells(robot, args.worlds, args.threads)
+        for i, cell in enumerate(grid, 1):
+            new = run_cell(cell, args)
+            rows += new
+            other = new[0].other_load
+            progress = "; ".join(f"{r.kind} {r.rate:,.0f} ({r.ratio:.2f})" for r in new)
+            print(f"[{robot} {i}/{len(grid)}] N={cell.worlds} threads={cell.threads} "
+                  f"randomisation={'paper' if cell.randomize else 'off'}: limit {new[0].limit:,.0f}; "
+                  f"{progress}; other load {'?' if other is None else f'{other:.2f}'} cores",
+                  flush=True)
+        r = get_robot(robot)
+        lines += [f"## {robot} ({r.num_dof} DoF, {r.sim_dt:g} s x {r.decimation})", "", *table(rows), ""]
+        all_rows += rows
+    summary = verdicts(all_rows)
+    if summary:
+        lines += ["## Target", "", *summary, ""]
+        print("\n".join(summary))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,153 @@
+"""Training the MLP retargeter on IK-teacher pairs (JAEGER §3.1: H2O-style IK -> pairs -> MLP).
+
+Pairs come from :class:`~jaeger_marl.motion.retarget.Retargeter` with the IK teacher and
+:data:`TEACHER_CRITERIA`: capture glitches and discontinuous / failed IK frames are dropped, poses
+the robot could not balance in are kept. The loss is the normalised regression to the teacher's joint angles and root
+rotation plus a keypoint term: our differentiable FK places the predicted pose and compares its
+keypoints with the targets, so the MLP is pulled towards the pose, not only towards the teacher's
+(sometimes arbitrary) choice among equivalent joint angles.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..robots.robot import Robot
+from ._torch import require_torch
+from .features import heading_rotation, pose_features
+from .filters import HumanCriteria
+from .fk import rotation_6d_to_matrix
+from .human import HumanMotion
+from .ik import KeypointModel
+from .keypoints import Keypoint, robot_keypoints
+from .mlp import ACTIVATIONS, ROOT_DIM, MLPRetargeter
+from .retarget import RetargetedClip
+from .rotations import quat_to_matrix
+
+torch = require_torch()
+
+
+@dataclass(frozen=True)
+class TrainingPairs:
+    """Features (N, F) and teacher outputs: joint angles (N, ndof), root 6D in the heading frame (N, 6)."""
+
+    features: np.ndarray
+    dof_pos: np.ndarray
+    root_6d: np.ndarray
+    clip_id: np.ndarray  # (N,) index of the clip each frame came from (for held-out splits)
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.features)
+
+
+def pairs_from_clips(clips: Sequence[RetargetedClip]) -> TrainingPairs:
+    """Turn retargeted clips (with their targets) into training pairs."""
+    if not clips:
+        raise ValueError("no retargeted clips to learn from")
+    feats, dofs, roots, ids = [], [], [], []
+    for k, rc in enumerate(clips):
+        rel = np.swapaxes(heading_rotation(rc.targets, rc.keypoints), -1, -2) @ quat_to_matrix(rc.clip.root_quat)
+        feats.append(pose_features(rc.targets, rc.keypoints))
+        dofs.append(rc.clip.dof_pos)
+        roots.append(np.concatenate([rel[..., 0], rel[..., 1]], axis=-1))
+        ids.append(np.full(len(rc.targets), k))
+    return TrainingPairs(np.concatenate(feats), np.concatenate(dofs), np.concatenate(roots), np.concatenate(ids))
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    hidden: int = 128
+    activation: str = "silu"
+    steps: int = 20000
+    batch: int = 512
+    learning_rate: float = 2e-3
+    keypoint_weight: float = 100.0  # weight of the mean squared keypoint distance (m^2)
+    input_noise: float = 0.005  # m of Gaussian noise on the keypoints during training (robustness)
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
+        if self.hidden < 1 or self.steps < 1 or self.batch < 1 or not self.learning_rate > 0:
+            raise ValueError(f"invalid TrainConfig {self}")
+
+
+def _network(n_in: int, hidden: int, n_out: int, act: str):
+    nonlin = torch.nn.SiLU if act == "silu" else torch.nn.ReLU
+    return torch.nn.Sequential(torch.nn.Linear(n_in, hidden), nonlin(), torch.nn.Linear(hidden, hidden),
+                               nonlin(), torch.nn.Linear(hidden, n_out))
+
+
+def train_mlp(robot: Robot, pairs: TrainingPairs, config: TrainConfig = TrainConfig(),
+              keypoints: tuple[Keypoint, ...] | None = None, info: dict | None = None,
+              log: Callable[[str], None] = print) -> MLPRetargeter:
+    """Fit the MLP to ``pairs`` and return it with its normalisation."""
+    keypoints = tuple(keypoints or robot_keypoints(robot))
+    n_feat = 3 * (len(keypoints) - 1)
+    if pairs.features.shape[1] != n_feat:
+        raise ValueError(f"pairs have {pairs.features.shape[1]} features, keypoints need {n_feat} "
+                         f"(train on motions that have every keypoint, toes included)")
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    x = pairs.features.astype(np.float64)
+    y = np.concatenate([pairs.dof_pos, pairs.root_6d], axis=1)
+    in_mean, in_std = x.mean(0), x.std(0) + 1e-3
+    out_mean, out_std = y.mean(0), y.std(0) + 1e-3
+    t = lambda a: torch.as_tensor(a, dtype=torch.float32)
+    xs, ys = t(x), t((y - out_mean) / out_std)
+    in_mean_t, in_std_t, out_mean_t, out_std_t = t(in_mean), t(in_std), t(out_mean), t(out_std)
+    net = _network(n_feat, config.hidden, y.shape[1], config.activation)
+    fk = KeypointModel(robot, keypoints)
+    opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda i: 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * min(i, config.steps) / config.steps)))
+    n = robot.num_dof
+    origin = torch.zeros(config.batch, 3)
+    for step in range(1, config.steps + 1):
+        idx = torch.as_tensor(rng.integers(0, len(xs), config.batch))
+        feat = xs[idx]
+        if config.input_noise:
+            feat = feat + config.input_noise * torch.randn_like(feat)
+        pred = net((feat - in_mean_t) / in_std_t)
+        loss_reg = ((pred - ys[idx]) ** 2).mean()
+        out = pred * out_std_t + out_mean_t
+        root = rotation_6d_to_matrix(out[:, n:n + ROOT_DIM])
+        pts = fk(origin, root, out[:, :n])[:, 1:]  # keypoints except the pelvis (at the origin)
+        loss_kp = ((pts - xs[idx].view(config.batch, -1, 3)) ** 2).sum(-1).mean()
+        loss = loss_reg + config.keypoint_weight * loss_kp
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        if step % max(1, config.steps // 10) == 0 or step == config.steps:
+            log(f"step {step}/{config.steps}: regression {loss_reg.item():.4f}, keypoint RMS "
+                f"{loss_kp.item() ** 0.5:.4f} m")
+    layers = [m for m in net if isinstance(m, torch.nn.Linear)]
+    weights = tuple(a.detach().numpy().astype(np.float32) for l in layers for a in (l.weight, l.bias))
+    meta = {"config": asdict(config), "frames": int(pairs.num_frames), **(info or {})}
+    f32 = lambda a: np.asarray(a, dtype=np.float32)
+    return MLPRetargeter(robot.name, tuple(robot.joint_names), tuple(k.name for k in keypoints),
+                         config.activation, weights, f32(in_mean), f32(in_std), f32(out_mean),
+                         f32(out_std), f32(robot.joint_range[:, 0]), f32(robot.joint_range[:, 1]), meta)
+
+
+# Pairs keep poses the robot could not balance in (deep bends, lying): retargeting itself need
+# not be feasible (JAEGER §4.4), only glitch-free; capture glitches and IK failures still go.
+TEACHER_CRITERIA = HumanCriteria(min_pelvis_height=0.0, max_torso_tilt=math.pi, max_airborne=math.inf)
+
+
+def teacher_clips(robot: Robot, motions: Sequence[HumanMotion], ik_config=None,
+                  progress: Callable = lambda it, **kw: it) -> list[RetargetedClip]:
+    """Run the IK teacher over ``motions``; ``progress`` wraps the loop (e.g. tqdm)."""
+    from .retarget import IKMethod, Retargeter
+
+    retargeter = Retargeter(robot, IKMethod(robot, config=ik_config), human_criteria=TEACHER_CRITERIA)
+    clips = []
+    for motion in progress(motions, desc="IK teacher", unit="clip"):
+        clips.extend(retargeter.retarget(motion))
+    return clips

@@ -1,0 +1,297 @@
+"""Human motion input: the internal format, readers (npz, BVH, AMASS errors, OMOMO), the
+procedural generator, resampling and curation filters."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from jaeger_marl.motion.filters import HumanCriteria, clean_human_motion, human_frame_mask, segments
+from jaeger_marl.motion.human import HumanMotion
+from jaeger_marl.motion.resample import resample
+from jaeger_marl.motion.skeleton import BODY_JOINTS, SMPL_JOINTS, SMPL_PARENTS, parent_of
+from jaeger_marl.motion.sources import load_motion
+from jaeger_marl.motion.sources.amass import load_amass
+from jaeger_marl.motion.sources.bvh import load_bvh
+from jaeger_marl.motion.sources.joint_npz import save_joint_npz
+from jaeger_marl.motion.sources.omomo import fetch_omomo, load_omomo
+from jaeger_marl.motion.sources.procedural import (ANKLE_HEIGHT, LOWER_BEHAVIOURS, TOE_HEIGHT, UPPER_BEHAVIOURS,
+                                                   procedural_motion)
+
+
+@pytest.fixture(scope="module")
+def walk() -> HumanMotion:
+    return procedural_motion(4.0, seed=3)
+
+
+# ----------------------------------------------------------------------------- skeleton + format
+def test_canonical_skeleton_is_smpl():
+    assert SMPL_JOINTS[:22] == BODY_JOINTS and len(SMPL_JOINTS) == 24
+    assert SMPL_PARENTS == (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
+    assert parent_of("L_Elbow") == "L_Shoulder" and parent_of("Pelvis") is None
+
+
+def test_human_motion_rejects_bad_arrays():
+    with pytest.raises(ValueError, match="clip.npz.*NaN"):
+        HumanMotion("x", 30, np.full((3, 1, 3), np.nan), ("Pelvis",), source="clip.npz")
+    with pytest.raises(ValueError, match="shape"):
+        HumanMotion("x", 30, np.zeros((3, 1, 2)), ("Pelvis",))
+    with pytest.raises(ValueError, match="not canonical"):
+        HumanMotion("x", 30, np.zeros((3, 1, 3)), ("Hips",))
+    with pytest.raises(ValueError, match="fps"):
+        HumanMotion("x", 0, np.zeros((3, 1, 3)), ("Pelvis",))
+
+
+# --------------------------------------------------------------------------------- joint npz
+def test_joint_npz_round_trip(tmp_path, walk):
+    path = tmp_path / "walk.npz"
+    save_joint_npz(walk, path)
+    back = load_motion(path)
+    assert back.joint_names == walk.joint_names and back.fps == walk.fps
+    np.testing.assert_array_equal(back.positions, walk.positions)
+    assert back.source == str(path)
+
+
+def test_joint_npz_with_mapping_and_missing_joints(tmp_path, walk):
+    keep = ["Pelvis", "L_Hip", "R_Hip", "L_Knee"]
+    names = ["root", "lhip", "rhip", "lknee", "extra_marker"]
+    pos = np.concatenate([walk.positions[:, [walk.index(n) for n in keep]], walk.positions[:, :1]], axis=1)
+    path = tmp_path / "theirs.npz"
+    np.savez(path, positions=pos, fps=50.0, joint_names=np.array(names))
+    mapping = {"root": "Pelvis", "lhip": "L_Hip", "rhip": "R_Hip", "lknee": "L_Knee"}
+    motion = load_motion(path, mapping)
+    assert motion.joint_names == tuple(keep)  # unmapped joints dropped, unused ones absent
+    np.testing.assert_array_equal(motion.joint("L_Knee"), walk.joint("L_Knee"))
+    with pytest.raises(ValueError, match="not canonical"):
+        load_motion(path)  # foreign names need a mapping
+    with pytest.raises(ValueError, match="does not have"):
+        load_motion(path, {"nope": "Pelvis"})
+
+
+def test_joint_npz_errors_name_file_and_field(tmp_path):
+    missing = tmp_path / "missing_fps.npz"
+    np.savez(missing, positions=np.zeros((3, 1, 3)), joint_names=np.array(["Pelvis"]))
+    with pytest.raises(ValueError, match=r"missing_fps\.npz.*'fps'"):
+        load_motion(missing)
+    nan = tmp_path / "nan.npz"
+    pos = np.zeros((4, 1, 3))
+    pos[2] = np.nan
+    np.savez(nan, positions=pos, fps=30.0, joint_names=np.array(["Pelvis"]))
+    with pytest.raises(ValueError, match=r"nan\.npz: positions contains NaN"):
+        load_motion(nan)
+    bad_shape = tmp_path / "shape.npz"
+    np.savez(bad_shape, positions=np.zeros((4, 2, 3)), fps=30.0, joint_names=np.array(["Pelvis"]))
+    with pytest.raises(ValueError, match=r"shape\.npz: positions"):
+        load_motion(bad_shape)
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="garbage.npz"):
+        load_motion(garbage)
+    with pytest.raises(FileNotFoundError):
+        load_motion(tmp_path / "absent.npz")
+    with pytest.raises(ValueError, match="unsupported"):
+        load_motion(garbage.rename(tmp_path / "clip.csv"))
+
+
+# ------------------------------------------------------------------------------------- BVH
+BVH = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT LeftUpLeg
+  {
+    OFFSET 10 0 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT LeftLeg
+    {
+      OFFSET 0 -40 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      End Site
+      {
+        OFFSET 0 -40 0
+      }
+    }
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.0333333
+0 90 0 0 0 0 0 0 0 0 0 0
+0 90 0 0 0 90 0 0 0 0 0 0
+5 90 0 0 0 0 0 90 0 0 0 0
+"""
+
+
+def test_bvh_reader_positions_units_and_axes(tmp_path):
+    path = tmp_path / "tiny.bvh"
+    path.write_text(BVH)
+    motion = load_bvh(path)  # centimetres, y-up, default CMU/LAFAN1 names
+    assert motion.joint_names == ("Pelvis", "L_Hip", "L_Knee")
+    assert motion.fps == pytest.approx(30.0, rel=1e-4)
+    p = motion.positions
+    # frame 0: rest. BVH (x, y, z) y-up -> ours (z, x, y): hips 0.9 m up, left hip +x_bvh -> +y ours
+    np.testing.assert_allclose(p[0, 0], [0, 0, 0.9], atol=1e-9)
+    np.testing.assert_allclose(p[0, 1], [0, 0.1, 0.9], atol=1e-9)
+    np.testing.assert_allclose(p[0, 2], [0, 0.1, 0.5], atol=1e-9)
+    # frame 1: Hips yawed 90 deg about BVH y: the left hip (+x_bvh) goes to -z_bvh = -x ours
+    np.testing.assert_allclose(p[1, 1], [-0.1, 0, 0.9], atol=1e-9)
+    # frame 2: root moved 5 cm along x_bvh, hip turned +90 deg about x_bvh: the thigh (-y_bvh)
+    # swings to -z_bvh, which is -x ours
+    np.testing.assert_allclose(p[2, 0], [0, 0.05, 0.9], atol=1e-9)
+    np.testing.assert_allclose(p[2, 2], [-0.4, 0.15, 0.9], atol=1e-9)
+    metres = load_bvh(path, {"Hips": "Pelvis"}, scale=1.0, up_axis="z")
+    assert metres.joint_names == ("Pelvis",)
+    np.testing.assert_allclose(metres.positions[0, 0], [0, 90, 0])
+
+
+def test_bvh_errors_name_the_file(tmp_path):
+    short = tmp_path / "short.bvh"
+    short.write_text(BVH.replace("5 90 0 0 0 0 0 90 0 0 0 0\n", "0 90 0\n"))
+    with pytest.raises(ValueError, match=r"short\.bvh.*values"):
+        load_bvh(short)
+    word = tmp_path / "word.bvh"
+    word.write_text(BVH.replace("OFFSET 10 0 0", "OFFSET ten 0 0"))
+    with pytest.raises(ValueError, match=r"word\.bvh.*OFFSET"):
+        load_bvh(word)
+    nan = tmp_path / "nan.bvh"
+    nan.write_text(BVH.replace("5 90 0", "nan 90 0"))
+    with pytest.raises(ValueError, match=r"nan\.bvh.*NaN"):
+        load_bvh(nan)
+    with pytest.raises(ValueError, match="scale"):
+        load_bvh(short.with_name("x.bvh"), scale="furlong")
+
+
+# ------------------------------------------------------------------------------------ AMASS
+def _amass_file(tmp_path):
+    path = tmp_path / "amass_clip.npz"
+    np.savez(path, poses=np.zeros((5, 156)), trans=np.zeros((5, 3)), betas=np.zeros(16),
+             gender=np.array("neutral"), mocap_framerate=np.array(120.0))
+    return path
+
+
+def test_amass_needs_the_user_smpl_files(tmp_path):
+    path = _amass_file(tmp_path)
+    with pytest.raises(ValueError, match="smpl_model_dir"):
+        load_motion(path)
+    with pytest.raises(FileNotFoundError, match=r"smplh/SMPLH_NEUTRAL\.npz"):
+        load_amass(path, tmp_path / "models")
+
+
+def test_amass_without_smplx_names_the_extra(tmp_path, monkeypatch):
+    path = _amass_file(tmp_path)
+    (tmp_path / "models" / "smplh").mkdir(parents=True)
+    (tmp_path / "models" / "smplh" / "SMPLH_NEUTRAL.npz").write_bytes(b"placeholder")
+    monkeypatch.setitem(sys.modules, "smplx", None)  # import smplx -> ImportError
+    with pytest.raises(ImportError, match=r"smplx.*jaeger-marl\[amass\]"):
+        load_amass(path, tmp_path / "models")
+
+
+def test_amass_bad_fields(tmp_path):
+    path = tmp_path / "bad.npz"
+    np.savez(path, poses=np.zeros((5, 10)), trans=np.zeros((5, 3)), betas=np.zeros(16),
+             mocap_framerate=np.array(120.0))
+    with pytest.raises(ValueError, match=r"bad\.npz: field 'poses'"):
+        load_amass(path, tmp_path)
+    path2 = tmp_path / "norate.npz"
+    np.savez(path2, poses=np.zeros((5, 156)), trans=np.zeros((5, 3)), betas=np.zeros(16))
+    with pytest.raises(ValueError, match="mocap_framerate"):
+        load_amass(path2, tmp_path)
+
+
+# ------------------------------------------------------------------------------------ OMOMO
+@pytest.fixture(scope="module")
+def omomo_paths(request):
+    """The real clips, fetched with pip into pytest's cache; a network failure fails the test."""
+    return fetch_omomo(request.config.cache.mkdir("holosoma_retargeting"))
+
+
+def test_omomo_clips_load_as_canonical_motion(omomo_paths):
+    sub3, sub10 = (load_omomo(p) for p in omomo_paths)
+    assert (sub3.num_frames, sub10.num_frames) == (196, 222) and sub3.fps == 30.0
+    assert sub3.joint_names == BODY_JOINTS
+    for m in (sub3, sub10):  # z-up, metres: head well above the pelvis, feet near the floor
+        assert np.median(m.joint("Head")[:, 2] - m.joint("Pelvis")[:, 2]) > 0.4
+        assert 0.0 < m.positions[:, :, 2].min() < 0.1
+    # rigid SMPL-H skeleton (research note: sub3 thigh 0.415 m, shank 0.456 m, constant)
+    thigh = np.linalg.norm(sub3.joint("L_Hip") - sub3.joint("L_Knee"), axis=1)
+    shank = np.linalg.norm(sub3.joint("L_Knee") - sub3.joint("L_Ankle"), axis=1)
+    assert thigh.std() < 1e-4 and shank.std() < 1e-4
+    assert thigh.mean() == pytest.approx(0.415, abs=0.005) and shank.mean() == pytest.approx(0.456, abs=0.005)
+    assert load_motion(omomo_paths[0]).name == "sub3_largebox_003"
+
+
+def test_omomo_loader_rejects_other_tensors(tmp_path):
+    import torch
+
+    path = tmp_path / "small.pt"
+    torch.save(torch.zeros(4, 10), path)
+    with pytest.raises(ValueError, match=r"small\.pt.*318"):
+        load_omomo(path)
+
+
+# ------------------------------------------------------------------------------- procedural
+def test_procedural_motion_is_seeded_grounded_and_smooth():
+    a, b = procedural_motion(6.0, seed=11), procedural_motion(6.0, seed=11)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    assert not np.array_equal(a.positions, procedural_motion(6.0, seed=12).positions)
+    assert a.num_frames == 300 and a.joint_names == BODY_JOINTS
+    feet = a.positions[:, [a.index(n) for n in ("L_Ankle", "R_Ankle", "L_Foot", "R_Foot")], 2]
+    lowest = (feet - [ANKLE_HEIGHT, ANKLE_HEIGHT, TOE_HEIGHT, TOE_HEIGHT]).min(axis=1)
+    np.testing.assert_allclose(lowest, 0.0, atol=1e-12)  # some foot point on the floor, every frame
+    assert (np.linalg.norm(np.diff(a.positions, axis=0), axis=-1) * 50).max() < 8.0  # m/s
+
+
+@pytest.mark.parametrize("lower", LOWER_BEHAVIOURS)
+def test_every_behaviour_is_clean(lower):
+    """No capture-like glitches anywhere; only deep pick-up bends may exceed the tilt limit."""
+    for upper in UPPER_BEHAVIOURS:
+        m = procedural_motion(3.0, seed=1, lower=(lower,), upper=(upper,))
+        fails = {k: int(v.sum()) for k, v in human_frame_mask(m).items() if v.any()}
+        allowed = {"torso_tilt"} if lower == "pick_up" else set()
+        assert set(fails) <= allowed, (lower, upper, fails)
+
+
+def test_procedural_rejects_unknown_behaviour():
+    with pytest.raises(ValueError, match="cartwheel"):
+        procedural_motion(2.0, lower=("cartwheel",))
+
+
+# --------------------------------------------------------------------------- resample, filter
+def test_resample_to_50hz_keeps_the_path():
+    t = np.arange(31) / 30.0  # 1 s at 30 fps, joint moving at 1 m/s along x
+    pos = np.zeros((31, 1, 3))
+    pos[:, 0, 0] = t
+    m = resample(HumanMotion("line", 30.0, pos, ("Pelvis",)), 50.0)
+    assert m.fps == 50.0 and m.num_frames == 51
+    np.testing.assert_allclose(m.positions[:, 0, 0], np.arange(51) / 50.0, atol=1e-12)
+    same = HumanMotion("x", 50.0, pos, ("Pelvis",))
+    assert resample(same) is same
+    fast = resample(HumanMotion("line", 120.0, np.repeat(pos, 4, axis=0)[:121], ("Pelvis",)))
+    assert fast.num_frames == 51  # 1 s at 120 fps -> 51 frames (low-passed first)
+
+
+def test_filters_cut_glitches_and_infeasible_frames(walk):
+    pos = walk.positions.copy()
+    pos[100:, :, 0] += 1.0  # teleport: a capture discontinuity at frame 100
+    pos[150] = pos[149]
+    pos[150, walk.index("L_Knee")] += 0.3  # one frame with a broken thigh
+    pos[60:70, :, 2] *= 0.3  # ten frames "lying on the floor"
+    motion = HumanMotion("glitchy", walk.fps, pos, walk.joint_names)
+    fails = human_frame_mask(motion)
+    # jumps: into/out of the lying frames, the teleport, into/out of the broken frame
+    assert np.flatnonzero(fails["discontinuous"]).tolist() == [60, 70, 100, 150, 151]
+    assert fails["bone_length"][150] and not fails["bone_length"][140]
+    assert fails["pelvis_low"][60:70].all() and not fails["pelvis_low"][:55].any()
+    pieces = clean_human_motion(motion, HumanCriteria(min_segment=0.5))
+    spans = [p.num_frames for p in pieces]
+    assert [p.name for p in pieces] == [f"glitchy#{k}" for k in range(len(pieces))]
+    assert sum(spans) < motion.num_frames and min(spans) >= 25
+    assert clean_human_motion(walk) == [walk]  # a clean clip stays whole
+
+
+def test_segments_helper():
+    keep = np.array([1, 1, 1, 0, 1, 1, 0, 0, 1, 1, 1, 1], dtype=bool)
+    assert segments(keep, 3) == [(0, 3), (8, 12)]

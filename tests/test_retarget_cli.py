@@ -1,0 +1,82 @@
+"""``jaeger-marl retarget`` / ``train-retargeter``: files in, a library the env loads out."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from jaeger_marl.cli import main
+from jaeger_marl.envs import humanoid_wbc_v0
+from jaeger_marl.motion.mlp import MLPRetargeter
+from jaeger_marl.motion.sources.joint_npz import save_joint_npz
+from jaeger_marl.motion.sources.procedural import procedural_motion
+from jaeger_marl.task.motion_library import MotionLibrary
+from motion_fixtures import one_torch_thread  # noqa: F401  (autouse fixture)
+
+
+@pytest.fixture(scope="module")
+def motion_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("human") / "carry.npz"
+    save_joint_npz(procedural_motion(2.0, seed=1), path)  # squat + carry: no frame is curated away
+    return path
+
+
+def test_retarget_ik_writes_a_library_the_env_runs(tmp_path, motion_file, capsys):
+    out = tmp_path / "lib.npz"
+    assert main(["retarget", str(motion_file), "--robot", "h1", "--method", "ik", "--ik-iterations", "30",
+                 "--out", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    library = MotionLibrary.load(out)
+    assert library.robot == "h1" and library.names == ("carry",) and (library.fps == 50.0).all()
+    env = humanoid_wbc_v0.parallel_env("h1", mode="pose", motion_library=str(out), episode_length_s=1.0)
+    try:
+        obs, _ = env.reset(seed=0)
+        for _ in range(3):
+            obs, rewards, *_ = env.step({a: np.zeros(env.action_space(a).shape) for a in env.agents})
+        assert all(np.isfinite(o).all() for o in obs.values()) and np.isfinite(rewards["upper"])
+    finally:
+        env.close()
+
+
+def test_retarget_mlp_works_out_of_the_box(tmp_path, motion_file):
+    out = tmp_path / "lib_mlp.npz"
+    assert main(["retarget", str(motion_file), "--robot", "h1_2", "--method", "mlp", "--procedural", "1",
+                 "--seed", "3", "--clip-seconds", "2", "--out", str(out)]) == 0
+    library = MotionLibrary.load(out)
+    assert library.robot == "h1_2" and library.names == ("carry", "procedural_3_idle+carry")
+
+
+def test_retarget_with_a_joint_mapping(tmp_path, motion_file):
+    data = dict(np.load(motion_file))
+    names = [f"j_{n}" for n in data["joint_names"]]
+    theirs = tmp_path / "theirs.npz"
+    np.savez(theirs, positions=data["positions"], fps=data["fps"], joint_names=np.array(names))
+    mapping = tmp_path / "map.json"
+    mapping.write_text(json.dumps({f"j_{n}": str(n) for n in data["joint_names"]}))
+    out = tmp_path / "lib.npz"
+    assert main(["retarget", str(theirs), "--mapping", str(mapping), "--method", "direct", "--out", str(out)]) == 0
+    assert MotionLibrary.load(out).names == ("theirs",)
+
+
+def test_retarget_errors_exit_2_without_writing(tmp_path, capsys):
+    out = tmp_path / "lib.npz"
+    assert main(["retarget", str(tmp_path / "absent.bvh"), "--out", str(out)]) == 2
+    assert "absent.bvh" in capsys.readouterr().err
+    assert main(["retarget", "--out", str(out)]) == 2
+    assert "no input" in capsys.readouterr().err
+    bad = tmp_path / "map.json"
+    bad.write_text("[1, 2]")
+    assert main(["retarget", "--procedural", "1", "--mapping", str(bad), "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+def test_train_retargeter_records_its_command(tmp_path):
+    out = tmp_path / "w.npz"
+    assert main(["train-retargeter", "--robot", "h1", "--procedural", "1", "--seed", "1", "--clip-seconds", "2",
+                 "--ik-iterations", "40", "--steps", "5", "--hidden", "16", "--out", str(out)]) == 0
+    mlp = MLPRetargeter.load(out)
+    assert mlp.robot == "h1" and mlp.weights[0].shape == (16, 45)
+    cmd = mlp.info["command"]
+    assert cmd.startswith("jaeger-marl train-retargeter") and "--steps 5" in cmd and "--procedural 1" in cmd

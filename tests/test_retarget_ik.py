@@ -1,0 +1,141 @@
+"""The IK teacher: recovers known poses, respects limits, puts the feet on the ground; the
+direct-copy baseline; the whole pipeline with curation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from jaeger_marl.motion.direct_copy import DirectCopy
+from jaeger_marl.motion.grounding import FootGeometry
+from jaeger_marl.motion.ik import IKConfig, KeypointModel, solve_ik
+from jaeger_marl.motion.keypoints import robot_keypoints
+from jaeger_marl.motion.poses import MjPoser
+from jaeger_marl.motion.retarget import IKMethod, Retargeter, build_library
+from jaeger_marl.motion.rotations import axis_rotation, matrix_to_quat
+from jaeger_marl.motion.scaling import robot_rest_keypoints
+from jaeger_marl.motion.sources.procedural import procedural_motion
+from jaeger_marl.robots import get_robot
+from motion_fixtures import one_torch_thread  # noqa: F401  (autouse fixture)
+
+FAST = IKConfig(iterations=150, learning_rate=0.05)
+
+
+def _known_poses(robot, n, seed, spread=0.35):
+    """Joint angles near the default pose (well inside the limits) and a yawed, shifted root."""
+    rng = np.random.default_rng(seed)
+    lo, hi = robot.joint_range.T
+    q = np.clip(robot.default_pose + rng.uniform(-spread, spread, (n, robot.num_dof)), lo + 0.05, hi - 0.05)
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    root_rot = axis_rotation("z", yaw) @ axis_rotation("y", rng.uniform(-0.15, 0.15, n))
+    root_pos = np.column_stack([rng.uniform(-2, 2, (n, 2)), np.full(n, 0.95)])
+    return q, root_pos, root_rot
+
+
+@pytest.mark.parametrize("name", ["h1", "h1_2"])
+def test_ik_recovers_poses_from_our_own_fk(name):
+    robot = get_robot(name)
+    torch.manual_seed(0)
+    kps = robot_keypoints(robot)
+    q, root_pos, root_rot = _known_poses(robot, 12, seed=4)
+    targets = MjPoser(robot).keypoints(kps, root_pos, matrix_to_quat(root_rot), q)
+    model = KeypointModel(robot, kps)
+    got = solve_ik(model, targets, kps, IKConfig(iterations=300, posture=0.0))
+    error = MjPoser(robot).keypoint_error(kps, got, targets)
+    assert error.max() < 0.01, error  # m, every frame
+    # joints that keypoints pin down (knees, elbows) come back too
+    pinned = [k for k, n in enumerate(robot.joint_names) if "knee" in n or "elbow" in n]
+    assert np.abs(got.dof_pos[:, pinned] - q[:, pinned]).max() < 0.1
+    np.testing.assert_allclose(got.root_pos, root_pos, atol=0.02)
+
+
+def test_ik_keeps_joints_within_limits():
+    robot = get_robot("h1")
+    kps = robot_keypoints(robot)
+    q, root_pos, root_rot = _known_poses(robot, 6, seed=5)
+    targets = MjPoser(robot).keypoints(kps, root_pos, matrix_to_quat(root_rot), q)
+    names = [k.name for k in kps]
+    for side in ("left", "right"):  # hands far above the head: out of reach within the limits
+        targets[:, names.index(f"{side}_hand")] += [0.0, 0.0, 1.5]
+        targets[:, names.index(f"{side}_knee")] += [0.6, 0.0, 0.3]
+    got = solve_ik(KeypointModel(robot, kps), targets, kps, FAST)
+    lo, hi = robot.joint_range.T
+    assert (got.dof_pos >= lo - 1e-6).all() and (got.dof_pos <= hi + 1e-6).all()
+    assert np.isclose(got.dof_pos, lo, atol=1e-4).any() or np.isclose(got.dof_pos, hi, atol=1e-4).any()
+
+
+def test_smoothness_term_reduces_frame_to_frame_jitter():
+    robot = get_robot("h1")
+    kps = robot_keypoints(robot)
+    q, root_pos, root_rot = _known_poses(robot, 1, seed=6)
+    base = MjPoser(robot).keypoints(kps, root_pos, matrix_to_quat(root_rot), q)
+    noisy = base + np.random.default_rng(0).normal(0, 0.01, (40,) + base.shape[1:])  # 40 jittery frames
+    model = KeypointModel(robot, kps)
+    rough = solve_ik(model, noisy, kps, FAST)
+    smooth = solve_ik(model, noisy, kps, IKConfig(iterations=150, smoothness=10.0))
+    d2 = lambda p: np.sqrt((np.diff(p.dof_pos, 2, axis=0) ** 2).mean())
+    assert d2(smooth) < 0.5 * d2(rough)
+    with pytest.raises(ValueError):
+        IKConfig(iterations=0)
+
+
+@pytest.fixture(scope="module")
+def squat_walk():
+    return procedural_motion(3.0, seed=8, lower=("walk", "squat"))
+
+
+def test_pipeline_puts_feet_on_the_ground(squat_walk):
+    robot = get_robot("h1")
+    retargeter = Retargeter(robot, IKMethod(robot, config=IKConfig(iterations=60)), robot_criteria=None)
+    (clip,) = retargeter.retarget(squat_walk)
+    c = clip.clip
+    assert c.fps == 50.0 and c.dof_pos.shape == (150, robot.num_dof)
+    lowest = FootGeometry(robot).lowest(c.root_pos, c.root_quat, c.dof_pos)
+    # the procedural human always has a foot planted: no floating, no penetration, every frame
+    np.testing.assert_allclose(lowest, 0.0, atol=1e-6)
+    lo, hi = robot.joint_range.T
+    assert ((c.dof_pos >= lo - 1e-6) & (c.dof_pos <= hi + 1e-6)).all()
+    assert clip.keypoint_error.mean() < 0.08
+    np.testing.assert_allclose(np.linalg.norm(c.root_quat, axis=1), 1.0, atol=1e-9)
+    library = build_library(robot, [clip, clip])
+    assert library.names == (c.name, c.name + "~1")
+    assert np.isfinite(library.yaw_rate).all()
+
+
+def test_direct_copy_is_identity_at_rest_and_worse_than_ik(squat_walk):
+    robot = get_robot("h1")
+    kps = robot_keypoints(robot)
+    rest = robot_rest_keypoints(robot, kps)[None]
+    angles = DirectCopy(robot).joint_angles(rest, kps)
+    arms_legs = [k for k, n in enumerate(robot.joint_names) if "ankle" not in n and "elbow" not in n]
+    np.testing.assert_allclose(angles[0, arms_legs], 0.0, atol=0.06)  # zero pose -> ~zero angles
+    errors = {}
+    for name, method in (("direct", DirectCopy(robot)), ("ik", IKMethod(robot, config=IKConfig(iterations=100)))):
+        out = Retargeter(robot, method, human_criteria=None, robot_criteria=None).retarget(squat_walk)
+        errors[name] = np.concatenate([c.keypoint_error for c in out]).mean()
+    assert errors["ik"] < 0.7 * errors["direct"], errors
+
+
+def test_pipeline_reports_missing_joints(squat_walk):
+    from jaeger_marl.motion.human import HumanMotion
+
+    robot = get_robot("h1")
+    keep = [n for n in squat_walk.joint_names if n != "Head"]
+    motion = HumanMotion("headless", 50.0, squat_walk.positions[:, [squat_walk.index(n) for n in keep]],
+                         tuple(keep), source="headless.npz")
+    with pytest.raises(ValueError, match=r"headless\.npz.*Head"):
+        Retargeter(robot, DirectCopy(robot)).retarget(motion)
+
+
+def test_library_derives_root_velocities():
+    from jaeger_marl.task.motion_library import Clip, MotionLibrary
+
+    t = np.arange(100) / 50.0
+    rot = axis_rotation("z", 0.7 * t) @ axis_rotation("x", np.full(100, 0.3))
+    quat = matrix_to_quat(rot)
+    quat[::3] *= -1  # the same rotations with flipped quaternion signs
+    pos = np.column_stack([t, 2 * t, np.zeros(100)])
+    lib = MotionLibrary("h1", ["j"], [Clip("spin", 50.0, np.zeros((100, 1)), pos, quat)])
+    np.testing.assert_allclose(lib.root_lin_vel, np.tile([1.0, 2.0, 0.0], (100, 1)), atol=1e-9)
+    np.testing.assert_allclose(lib.root_ang_vel[1:-1], np.tile([0.0, 0.0, 0.7], (98, 1)), atol=1e-3)

@@ -1,0 +1,123 @@
+"""The MLP retargeter: files (round trip, atomic save, errors), streaming = batched, the shipped
+default weights."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from jaeger_marl.motion.features import pose_features
+from jaeger_marl.motion.keypoints import robot_keypoints
+from jaeger_marl.motion.mlp import MLPRetargeter, default_weights_path, load_default
+from jaeger_marl.motion.retarget import Retargeter
+from jaeger_marl.motion.scaling import fit_skeleton
+from jaeger_marl.motion.sources.procedural import procedural_motion
+from jaeger_marl.motion.streaming import StreamingRetargeter
+from jaeger_marl.motion.train import TrainConfig, TrainingPairs, train_mlp
+from jaeger_marl.robots import get_robot
+from motion_fixtures import one_torch_thread  # noqa: F401  (autouse fixture)
+
+
+@pytest.fixture(scope="module")
+def motion():
+    return procedural_motion(2.0, seed=21)
+
+
+@pytest.fixture(scope="module", params=["silu", "relu"])
+def tiny(request, motion):
+    """A barely trained MLP (weights are arbitrary but real) and the fit of its subject."""
+    robot = get_robot("h1")
+    kps = robot_keypoints(robot)
+    fit = fit_skeleton(robot, motion, kps)
+    feats = pose_features(fit.targets(motion), kps)
+    rng = np.random.default_rng(0)
+    pairs = TrainingPairs(feats, robot.default_pose + rng.normal(0, 0.1, (len(feats), robot.num_dof)),
+                          np.tile([1.0, 0, 0, 0, 1, 0], (len(feats), 1)), np.zeros(len(feats), int))
+    mlp = train_mlp(robot, pairs, TrainConfig(steps=20, hidden=32, activation=request.param),
+                    info={"note": "test"}, log=lambda s: None)
+    return mlp, fit
+
+
+def test_weights_round_trip(tmp_path, tiny, motion):
+    mlp, fit = tiny
+    path = tmp_path / "w.npz"
+    mlp.save(path)
+    back = MLPRetargeter.load(path)
+    feats = pose_features(fit.targets(motion), fit.keypoints)
+    for a, b in zip(mlp.predict(feats), back.predict(feats)):
+        np.testing.assert_array_equal(a, b)
+    assert back.info["note"] == "test" and back.info["frames"] == len(feats)
+    assert back.keypoint_names == tuple(k.name for k in fit.keypoints)
+    lo, hi = get_robot("h1").joint_range.T
+    dof, root = back.predict(feats)
+    assert ((dof >= lo - 1e-6) & (dof <= hi + 1e-6)).all() and root.shape == (len(feats), 6)
+
+
+def test_save_is_atomic(tmp_path, tiny, monkeypatch):
+    mlp, _ = tiny
+    path = tmp_path / "w.npz"
+    mlp.save(path)
+    before = path.read_bytes()
+
+    def crash(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez_compressed", crash)
+    with pytest.raises(OSError, match="disk full"):
+        mlp.save(path)
+    assert path.read_bytes() == before  # the old file is intact
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["w.npz"]  # no temp file left
+
+
+def test_load_errors_name_file_and_field(tmp_path, tiny):
+    mlp, _ = tiny
+    path = tmp_path / "w.npz"
+    mlp.save(path)
+    fields = dict(np.load(path))
+    del fields["w1"]
+    np.savez(tmp_path / "nolayer.npz", **fields)
+    with pytest.raises(ValueError, match=r"nolayer\.npz.*w1"):
+        MLPRetargeter.load(tmp_path / "nolayer.npz")
+    fields = dict(np.load(path))
+    fields["w2"] = fields["w2"][:3]
+    np.savez(tmp_path / "shape.npz", **fields)
+    with pytest.raises(ValueError, match=r"shape\.npz.*outputs"):
+        MLPRetargeter.load(tmp_path / "shape.npz")
+    with pytest.raises(FileNotFoundError):
+        MLPRetargeter.load(tmp_path / "absent.npz")
+
+
+def test_streaming_equals_batched(tiny, motion):
+    mlp, fit = tiny
+    batched, _ = mlp.predict(pose_features(fit.targets(motion), fit.keypoints))
+    stream = StreamingRetargeter(mlp, fit)
+    joints = motion.positions[:, [motion.index(n) for n in stream.joint_names]]
+    out = None
+    for t in range(0, motion.num_frames, 7):
+        out = stream(joints[t])
+        np.testing.assert_allclose(out, batched[t], atol=1e-4)
+    assert stream(joints[0]) is out  # one preallocated buffer, reused every call
+
+
+def test_streaming_rejects_a_fit_with_other_keypoints(tiny, motion):
+    mlp, _ = tiny
+    robot = get_robot("h1")
+    no_toes = tuple(k for k in robot_keypoints(robot) if not k.optional)
+    with pytest.raises(ValueError, match="keypoints"):
+        StreamingRetargeter(mlp, fit_skeleton(robot, motion, no_toes))
+    with pytest.raises(ValueError, match="missing"):
+        mlp.poses(np.zeros((2, len(no_toes), 3)), no_toes)
+
+
+@pytest.mark.parametrize("name", ["h1", "h1_2"])
+def test_shipped_default_weights(name, motion):
+    robot = get_robot(name)
+    path = default_weights_path(name)
+    assert path.stat().st_size < 1_000_000
+    mlp = load_default(name)
+    mlp.check_robot(robot)
+    assert mlp.info["command"].startswith("jaeger-marl train-retargeter") and f"--robot {name}" in mlp.info["command"]
+    (clip,) = Retargeter(robot, mlp).retarget(motion)
+    assert clip.keypoint_error.mean() < 0.06  # held-out seed; the IK teacher gets ~0.02-0.03
+    with pytest.raises(ValueError, match="h1"):
+        mlp.check_robot(get_robot("h1_2" if name == "h1" else "h1"))
