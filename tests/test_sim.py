@@ -472,3 +472,10 @@ def test_thread_count_does_not_change_results(sims):
     for s1, s2 in zip(rollout(one, 8), rollout(two, 8)):
         for key in s1:
             np.testing.assert_array_equal(s1[key], s2[key], err_msg=key)
+
+
+def test_sensors_at_reset_see_the_servos_holding_the_pose():
+    """Right after reset the torques are the PD response at the start pose, not a servo pulling to 0."""
+    sim = BatchSim(get_robot("h1"), 2, randomization=Randomization.off(), seed=0)
+    assert np.abs(sim.torque).max() < 1.0  # zero error, zero velocity: (almost) no servo torque
+    assert np.abs(sim.foot_force[:, :, 2]).max() < 0.5 * sim.model.body_subtreemass[1] * 9.81 * 2

@@ -197,10 +197,12 @@ class BatchSim:
         return ids
 
     def _write_state(self, w: int, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        """Set one world's state and compute its sensors at that state (mj_forward)."""
+        """Set one world's state and compute its sensors at that state (mj_forward), with the
+        servos already holding the start pose (the reset targets), as they will in the next step."""
         d, m = self._scratch, self.models[w]
         mujoco.mj_resetData(m, d)
         d.qpos[:], d.qvel[:] = qpos, qvel
+        d.ctrl[:] = qpos[7:]
         mujoco.mj_forward(m, d)
         mujoco.mj_getState(m, d, self._state[w], mujoco.mjtState.mjSTATE_FULLPHYSICS)
         self._traj_sens[w, -1] = d.sensordata
@@ -241,13 +243,24 @@ class BatchSim:
         self._prev_joint_vel[:] = self.joint_vel
         self._read_feet()
 
-        finite = np.isfinite(self._state).all(axis=1) & np.isfinite(self._traj_sens[:, -1]).all(axis=1)
-        with np.errstate(invalid="ignore"):
-            runaway = np.abs(self.qvel).max(axis=1) > MAX_SPEED
-            auto_reset = np.abs(self.time - expected_time) > 0.5 * self.dt  # MuJoCo reset on bad qacc
-        np.logical_or(~finite, runaway | auto_reset, out=self.diverged)
+        self._flag_divergence(expected_time)
         if self.diverged.any():
             self.reset(np.flatnonzero(self.diverged))
+
+    def _flag_divergence(self, expected_time: np.ndarray) -> None:
+        """Set :attr:`diverged` for worlds with non-finite state or sensors, runaway speed, or a
+        MuJoCo auto-reset (bad qacc). Whole-batch reductions first: the per-world masks are only
+        built when something is wrong, which keeps the common step cheap."""
+        with np.errstate(invalid="ignore", over="ignore"):
+            clock = np.abs(self.time - expected_time)
+            if (np.isfinite(self._state.sum()) and np.isfinite(self._traj_sens[:, -1].sum())
+                    and np.abs(self.qvel).max() <= MAX_SPEED and clock.max() <= 0.5 * self.dt):
+                self.diverged[:] = False
+                return
+            finite = np.isfinite(self._state).all(axis=1) & np.isfinite(self._traj_sens[:, -1]).all(axis=1)
+            runaway = np.abs(self.qvel).max(axis=1) > MAX_SPEED
+            auto_reset = clock > 0.5 * self.dt
+        np.logical_or(~finite, runaway | auto_reset, out=self.diverged)
 
     def _apply_pushes(self) -> None:
         if not self._push_every:
