@@ -8,7 +8,9 @@ timed in the same process, interleaved, so machine noise hits both alike.
 
 Every measurement is a *row kind*: a named function that takes a :class:`Setup` (one cell: robot,
 N worlds, threads, randomisation, with its BatchSim already built) and returns a :class:`Stepper`.
-To add a row (e.g. an env front-end), write such a function and append it to ``ROW_KINDS``.
+To add a row, write such a function and append it to ``ROW_KINDS`` (``worlds=`` limits it to some
+N). The env front-ends (TorchRL at N = 64, 256; PettingZoo and the MaMuJoCo peer at N = 1) are
+row kinds too, compared with the BatchSim row of the same cell.
 
     python benchmarks/throughput.py --robot all
 """
@@ -85,6 +87,10 @@ class RowKind:
     name: str
     build: Callable[[Setup], Stepper]
     what: str  # one line for the results file: what exactly is timed
+    worlds: Optional[tuple[int, ...]] = None  # the N it applies to (None: every N)
+
+    def applies(self, cell: "Cell") -> bool:
+        return self.worlds is None or cell.worlds in self.worlds
 
 
 def make_setup(cell: Cell, limit_steps: int, seed: int) -> Setup:
@@ -212,6 +218,99 @@ def batchsim_step(setup: Setup) -> Stepper:
                    warmup_calls=int(WARMUP_ROBOT_SECONDS / sim.policy_dt))
 
 
+def action_bank(setup: Setup) -> np.ndarray:
+    """The cell's random targets as actions in [-1, 1] (what a policy would send an env)."""
+    robot = setup.sim.robot
+    return (setup.targets - robot.default_pose) / robot.action_scale
+
+
+def task_options(setup: Setup) -> dict:
+    c = setup.cell
+    return {"randomization": "paper" if c.randomize else "off", "nthread": c.threads}
+
+
+def torchrl_env_step(setup: Setup) -> Stepper:
+    """The native batched TorchRL env: set both groups' actions, ``step_and_maybe_reset``."""
+    import torch
+
+    from jaeger_marl.envs.torchrl_env import HumanoidWbcTorchEnv
+
+    c, actions = setup.cell, action_bank(setup)
+    env = HumanoidWbcTorchEnv(c.robot, "root", c.worlds, seed=setup.seed, **task_options(setup))
+    bank = {g: torch.as_tensor(actions[:, :, idx], dtype=torch.float32).unsqueeze(2)
+            for g, idx in env.groups.items()}
+    state = {"td": env.reset(), "steps": 0}
+
+    def step() -> int:
+        td, k = state["td"], state["steps"] % TARGET_BANK
+        for group, values in bank.items():
+            td.set((group, "action"), values[k])
+        _, state["td"] = env.step_and_maybe_reset(td)
+        state["steps"] += 1
+        return c.worlds
+
+    return Stepper(step=step, close=env.close, warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt))
+
+
+def pettingzoo_env_step(setup: Setup) -> Stepper:
+    """The PettingZoo ParallelEnv (one world): an action dict per step, reset when done."""
+    from jaeger_marl.envs import humanoid_wbc_v0
+
+    c, actions = setup.cell, action_bank(setup)
+    env = humanoid_wbc_v0.parallel_env(c.robot, "root", **task_options(setup))
+    env.reset(seed=setup.seed)
+    bank = [{g: actions[k, 0, idx].astype(np.float32) for g, idx in env.groups.items()}
+            for k in range(TARGET_BANK)]
+    count = {"steps": 0}
+
+    def step() -> int:
+        _, _, term, trunc, _ = env.step(bank[count["steps"] % TARGET_BANK])
+        count["steps"] += 1
+        if term["upper"] or trunc["upper"]:
+            env.reset()
+        return 1
+
+    return Stepper(step=step, close=env.close, warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt))
+
+
+def mamujoco_peer_step(setup: Setup) -> Stepper:
+    """Peer: Gymnasium-Robotics' MaMuJoCo Humanoid "9|8" ParallelEnv, random actions, reset when
+    done (a different robot and model, so its notes give its own overhead over its raw physics).
+    Needs ``pip install gymnasium-robotics``, which only this benchmark uses."""
+    try:
+        from gymnasium_robotics import mamujoco_v1
+    except ImportError as exc:
+        raise SystemExit("the MaMuJoCo row needs `pip install gymnasium-robotics` "
+                         "(or leave it out with --kinds)") from exc
+    env = mamujoco_v1.parallel_env("Humanoid", "9|8")
+    env.reset(seed=setup.seed)
+    rng = np.random.default_rng(setup.seed)
+    bank = [{a: rng.uniform(-0.4, 0.4, env.action_space(a).shape).astype(np.float32) for a in env.agents}
+            for _ in range(TARGET_BANK)]
+    single = env.unwrapped.single_agent_env.unwrapped
+    count = {"steps": 0}
+
+    def step() -> int:
+        _, _, term, trunc, _ = env.step(bank[count["steps"] % TARGET_BANK])
+        count["steps"] += 1
+        if any(term.values()) or any(trunc.values()):
+            env.reset()
+        return 1
+
+    def raw_physics_rate(seconds: float = 0.3) -> float:
+        data = mujoco.MjData(single.model)
+        data.qpos[:] = single.init_qpos
+        n, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            mujoco.mj_step(single.model, data, nstep=single.frame_skip)
+            n += 1
+        return n / (time.perf_counter() - start)
+
+    return Stepper(step=step, close=env.close,
+                   notes=lambda: f"its raw physics (mj_step x frame_skip {single.frame_skip}): "
+                                 f"{raw_physics_rate():,.0f} steps/s")
+
+
 REFERENCE = RowKind(
     "physics limit", physics_limit,
     "one `Rollout(nthread).rollout` call over the N worlds for decimation x K substeps, constant "
@@ -231,6 +330,17 @@ ROW_KINDS: list[RowKind] = [
             "world's state set back to standing in numpy, no other work; BatchSim's physics "
             "regime without BatchSim, so BatchSim / this = BatchSim's own overhead, and this / "
             "rollout per step = the extra physics cost of random targets and falls"),
+    RowKind("TorchRL env", torchrl_env_step,
+            "`HumanoidWbcTorchEnv` (root mode, same robot, N, threads, randomisation): actions from "
+            "the same random targets, `step_and_maybe_reset` (observations, rewards, partial "
+            "resets, tensordicts); compare with the BatchSim row of the cell", worlds=(64, 256)),
+    RowKind("PettingZoo env", pettingzoo_env_step,
+            "`humanoid_wbc_v0.parallel_env` (root mode, one world): an action dict per step, "
+            "`reset()` when the episode ends; compare with the BatchSim row at N = 1", worlds=(1,)),
+    RowKind("MaMuJoCo Humanoid 9|8 (peer)", mamujoco_peer_step,
+            "Gymnasium-Robotics `mamujoco_v1.parallel_env(\"Humanoid\", \"9|8\")`, random actions, "
+            "reset when done; a different model (Gymnasium Humanoid-v5, frame_skip 5), so the note "
+            "gives its own raw physics rate for its overhead", worlds=(1,)),
 ]
 
 
@@ -390,6 +500,27 @@ def table(rows: list[Row]) -> list[str]:
     return lines
 
 
+def front_end_verdicts(rows: list[Row]) -> list[str]:
+    """Env front-ends against BatchSim in the same cell: TorchRL env >= 0.8 of BatchSim at N=64;
+    the PettingZoo env's overhead over one world's BatchSim step <= 30%."""
+    batchsim = {r.cell: r.rate for r in rows if r.kind == "BatchSim"}
+    out = []
+    for r in rows:
+        if r.cell not in batchsim or r.cell.randomize:
+            continue
+        ratio = r.rate / batchsim[r.cell]
+        where = f"N={r.cell.worlds}, {r.cell.threads} thread{'s' * (r.cell.threads > 1)}"
+        if r.kind == "TorchRL env":
+            target = " (target >= 0.8 at N=64: " + ("met)" if ratio >= 0.8 else "NOT met)") \
+                if r.cell.worlds == 64 else ""
+            out.append(f"- {r.cell.robot}: TorchRL env / BatchSim at {where} = {ratio:.2f}{target}")
+        elif r.kind == "PettingZoo env":
+            overhead = 1.0 / ratio - 1.0
+            out.append(f"- {r.cell.robot}: PettingZoo env at {where}: {overhead:.0%} overhead over "
+                       f"BatchSim's step (target <= 30%: {'met' if overhead <= 0.3 else 'NOT met'})")
+    return out
+
+
 def verdicts(rows: list[Row]) -> list[str]:
     """The issue's target, per robot: BatchSim >= 0.9 of the limit at N=64, 2 threads, no DR."""
     out = []
@@ -481,14 +612,15 @@ def run_cell(cell: Cell, args: argparse.Namespace) -> list[Row]:
         setup = make_setup(cell, args.limit_steps, args.seed)
         load = LoadMeter()
         try:
-            measured = measure_cell(setup, [REFERENCE, *args.kinds], args.seconds, args.rounds,
+            kinds = [kind for kind in args.kinds if kind.applies(cell)]
+            measured = measure_cell(setup, [REFERENCE, *kinds], args.seconds, args.rounds,
                                     args.warmup)
         finally:
             setup.sim.close()
         other = load.cores()
         limit = measured[REFERENCE.name][0].rate
         rows = [Row(cell, kind.name, measured[kind.name][0].rate, limit, measured[kind.name][1],
-                    other) for kind in args.kinds]
+                    other) for kind in kinds]
         if best is None or (other or 0.0) < (best[0].other_load or 0.0):
             best = rows
         if other is None or other < args.quiet_load:
@@ -518,9 +650,9 @@ def main(argv: Optional[list[str]] = None) -> int:
         r = get_robot(robot)
         lines += [f"## {robot} ({r.num_dof} DoF, {r.sim_dt:g} s x {r.decimation})", "", *table(rows), ""]
         all_rows += rows
-    summary = verdicts(all_rows)
+    summary = verdicts(all_rows) + front_end_verdicts(all_rows)
     if summary:
-        lines += ["## Target", "", *summary, ""]
+        lines += ["## Targets", "", *summary, ""]
         print("\n".join(summary))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines))
