@@ -57,8 +57,9 @@ class RunConfig:
     max_minutes: float = 0.0  # stop (with a checkpoint) after this much wall time; 0 = no limit
     eval_episodes: int = 16
     eval_seconds: float = 10.0
-    # Torch on one thread: its OpenMP workers spin between calls and starve MuJoCo's thread pool
-    # (2 cores: 410 vs 6,447 collection frames/s with 2 vs 1 torch threads, benchmarks/training.py).
+    # Torch on one thread by default: its OpenMP workers spin between calls and compete with
+    # MuJoCo's pool (benchmarks/results/training.md, 2 cores, cpu preset: 7,006 vs 5,545 collection
+    # frames/s with 1 vs 2 torch threads; wider networks, as in the paper preset, gain from more).
     torch_threads: int = 1
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import os
 import platform
 import subprocess
 import sys
@@ -132,7 +133,7 @@ def main() -> int:
         "# Training throughput and policy latency",
         "",
         f"Command: `python {' '.join(sys.argv)}`  ",
-        f"Machine: {cpu}, {torch.get_num_threads()} torch threads available; torch {torch.__version__}; "
+        f"Machine: {cpu}, {os.cpu_count()} cores; torch {torch.__version__}; "
         f"{datetime.date.today()}  ",
         f"H1, root mode, N = {args.worlds} worlds, frames per batch = 48 x N; the training rate includes "
         "collection, GAE and the PPO update (2 epochs x 4 minibatches).",
