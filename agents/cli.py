@@ -54,11 +54,10 @@ def _train(args: argparse.Namespace) -> int:
         overrides = [f"run.robot={args.robot}", f"run.mode={args.mode}", *args.set]
         cfg = load_config(args.preset, overrides)
         run_dir = Path(args.run_dir) if args.run_dir else None
-    run = MappoRun(cfg, run_dir)
+    run = MappoRun(cfg, run_dir, resume=bool(args.resume))
     with (run.dir / "command.txt").open("a") as f:  # every invocation, resumes included
         f.write(" ".join(shlex.quote(a) for a in ["jaeger-marl", *sys.argv[1:]]) + "\n")
     if args.resume:
-        run.resume()
         print(f"resumed {run.dir} at {run.trainer.collected_frames} frames", flush=True)
     print(f"training {cfg.run.robot} in {cfg.run.mode} mode, preset {cfg.preset!r}, "
           f"{cfg.run.total_frames:,} frames on {cfg.run.num_worlds} worlds -> {run.dir}", flush=True)

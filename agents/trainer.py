@@ -40,6 +40,16 @@ def run_name(cfg: TrainConfig) -> str:
     return cfg.run.name or f"{cfg.run.robot}-{cfg.run.mode}-{cfg.preset}-s{cfg.run.seed}"
 
 
+def fresh_run_dir(cfg: TrainConfig) -> Path:
+    """``run_dir/<name>``, or ``<name>-2``, ``-3``, ... if taken: a new run never lands in an old one."""
+    base = Path(cfg.run.run_dir) / run_name(cfg)
+    candidate, k = base, 1
+    while (candidate / "checkpoints" / "last.pt").exists():
+        k += 1
+        candidate = base.with_name(f"{base.name}-{k}")
+    return candidate
+
+
 class Checkpointer(StatelessHook):
     """``post_steps``: save every ``every`` frames and after the last batch.
 
@@ -77,15 +87,21 @@ class WallClockBudget(StatelessHook):
 
 
 class MappoRun:
-    """One training run: build with a config, ``train()``, optionally ``resume()`` first."""
+    """One training run: build with a config, then ``train()``.
 
-    def __init__(self, cfg: TrainConfig, run_dir: str | Path | None = None, progress_bar: bool = True):
+    ``resume=True`` continues the run in ``run_dir`` from its last checkpoint, exactly where it
+    stopped; without it an existing run there is never overwritten.
+    """
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path | None = None, progress_bar: bool = True,
+                 resume: bool = False):
         self.cfg = cfg
         torch.manual_seed(cfg.run.seed)
         torch.set_num_threads(cfg.run.torch_threads)
-        self.dir = Path(run_dir) if run_dir is not None else Path(cfg.run.run_dir) / run_name(cfg)
-        self.dir.mkdir(parents=True, exist_ok=True)
+        self.dir = Path(run_dir) if run_dir is not None else fresh_run_dir(cfg)
         self.checkpoint_path = self.dir / "checkpoints" / "last.pt"
+        saved = self._saved_state(resume)
+        self.dir.mkdir(parents=True, exist_ok=True)
         (self.dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
 
         self.env = make_env(cfg)
@@ -123,6 +139,21 @@ class MappoRun:
             self.hooks["wall_clock_budget"] = WallClockBudget(self, cfg.run.max_minutes)
         for name, hook in self.hooks.items():
             hook.register(self.trainer, name=name)
+        if saved is not None:
+            self._restore(saved)
+
+    def _saved_state(self, resume: bool) -> dict | None:
+        """The checkpoint to resume from, checked before anything in the run directory changes."""
+        if not resume:
+            if self.checkpoint_path.exists():
+                raise FileExistsError(f"{self.dir} already holds a run ({self.checkpoint_path.name}); "
+                                      f"continue it with --resume {self.dir} or choose another --run-dir")
+            return None
+        state = ckpt.load(self.checkpoint_path)
+        if state["config"] != self.cfg.to_dict():
+            raise ValueError("the checkpoint was written with a different config; resume with the "
+                             "run's own config.json (jaeger-marl train --resume RUN_DIR)")
+        return state
 
     # ------------------------------------------------------------------------------ hooks API
     def register_hook(self, name: str, hook: TrainerHookBase) -> None:
@@ -151,12 +182,7 @@ class MappoRun:
         ckpt.atomic_save(self.state_dict(), self.checkpoint_path)
         return self.checkpoint_path
 
-    def resume(self, path: str | Path | None = None) -> None:
-        """Continue from a checkpoint (default: this run's last one) exactly where it stopped."""
-        state = ckpt.load(path or self.checkpoint_path)
-        if state["config"] != self.cfg.to_dict():
-            raise ValueError("the checkpoint was written with a different config; resume with the "
-                             "run's own config.json (jaeger-marl train --resume RUN_DIR)")
+    def _restore(self, state: dict) -> None:
         for name, module in self.policy.modules().items():
             module.load_state_dict(state["modules"][name])
         self.optimizer.load_state_dict(state["optimizer"])

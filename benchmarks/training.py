@@ -17,6 +17,7 @@ import argparse
 import datetime
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
@@ -75,7 +76,9 @@ def training_rate(cfg, batches: int, tmp: Path) -> float:
                                     f"run.total_frames={cfg.ppo.frames_per_batch * (batches + 1)}",
                                     f"ppo.frames_per_batch={cfg.ppo.frames_per_batch}",
                                     "run.checkpoint_every_frames=1000000000000"])
-    run = MappoRun(warm, tmp / f"train-{cfg.preset}", progress_bar=False)
+    run_dir = tmp / f"train-{cfg.preset}"
+    shutil.rmtree(run_dir, ignore_errors=True)  # a scratch run, remade every time
+    run = MappoRun(warm, run_dir, progress_bar=False)
     times = []
     run.trainer.register_op("post_steps", lambda: times.append(time.perf_counter()))
     run.train()

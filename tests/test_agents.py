@@ -178,9 +178,9 @@ import sys
 from jaeger_marl.agents.config import load_config
 from jaeger_marl.agents.trainer import MappoRun
 cfg = load_config("quick", sys.argv[2:])
-run = MappoRun(cfg, sys.argv[1], progress_bar=False)
-if (run.dir / "checkpoints" / "last.pt").exists():
-    run.resume()
+from pathlib import Path
+resume = (Path(sys.argv[1]) / "checkpoints" / "last.pt").exists()
+run = MappoRun(cfg, sys.argv[1], progress_bar=False, resume=resume)
 run.train()
 run.close()
 """
@@ -216,14 +216,18 @@ def test_killed_run_resumes_to_the_same_result(tmp_path):
     assert frames == sorted(frames)  # rows after the checkpoint were dropped, not duplicated
 
 
-def test_resume_refuses_a_different_config(tmp_path):
+def test_an_existing_run_is_never_overwritten(tmp_path):
     run = MappoRun(tiny_config("run.total_frames=64"), tmp_path / "a", progress_bar=False)
     run.train()
     run.close()
-    other = MappoRun(tiny_config("run.total_frames=64", "ppo.lr=1e-2"), tmp_path / "a",
-                     progress_bar=False)
+    before = {p.name: p.read_bytes() for p in (tmp_path / "a").rglob("*") if p.is_file()}
     with pytest.raises(ValueError, match="different config"):
-        other.resume()
+        MappoRun(tiny_config("run.total_frames=64", "ppo.lr=1e-2"), tmp_path / "a",
+                 progress_bar=False, resume=True)
+    with pytest.raises(FileExistsError, match="--resume"):
+        MappoRun(tiny_config("run.total_frames=64"), tmp_path / "a", progress_bar=False)
+    after = {p.name: p.read_bytes() for p in (tmp_path / "a").rglob("*") if p.is_file()}
+    assert after == before
 
 
 # -------------------------------------------------------------------------------- config
@@ -281,3 +285,14 @@ def test_cli_train_eval_play(tmp_path, capsys):
                  "--height", "120"]) == 0
     assert video.stat().st_size > 1000
     assert main(["eval", str(tmp_path / "missing.pt")]) == 2
+
+
+def test_default_run_directories_never_collide(tmp_path):
+    from jaeger_marl.agents.trainer import fresh_run_dir
+
+    cfg = tiny_config(f"run.run_dir={tmp_path}", "run.total_frames=64")
+    first = MappoRun(cfg, progress_bar=False)
+    first.train()
+    first.close()
+    assert first.dir == tmp_path / "h1-root-quick-s0"
+    assert fresh_run_dir(cfg) == tmp_path / "h1-root-quick-s0-2"
