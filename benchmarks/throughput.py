@@ -275,7 +275,7 @@ def pettingzoo_env_step(setup: Setup) -> Stepper:
 
 def mamujoco_peer_step(setup: Setup) -> Stepper:
     """Peer: Gymnasium-Robotics' MaMuJoCo Humanoid "9|8" ParallelEnv, random actions, reset when
-    done (a different robot and model, so its notes give its own overhead over its raw physics).
+    done (a different robot and model: a reference point for a PettingZoo MuJoCo env's rate).
     Needs ``pip install gymnasium-robotics``, which only this benchmark uses."""
     try:
         from gymnasium_robotics import mamujoco_v1
@@ -287,7 +287,6 @@ def mamujoco_peer_step(setup: Setup) -> Stepper:
     rng = np.random.default_rng(setup.seed)
     bank = [{a: rng.uniform(-0.4, 0.4, env.action_space(a).shape).astype(np.float32) for a in env.agents}
             for _ in range(TARGET_BANK)]
-    single = env.unwrapped.single_agent_env.unwrapped
     count = {"steps": 0}
 
     def step() -> int:
@@ -297,18 +296,9 @@ def mamujoco_peer_step(setup: Setup) -> Stepper:
             env.reset()
         return 1
 
-    def raw_physics_rate(seconds: float = 0.3) -> float:
-        data = mujoco.MjData(single.model)
-        data.qpos[:] = single.init_qpos
-        n, start = 0, time.perf_counter()
-        while time.perf_counter() - start < seconds:
-            mujoco.mj_step(single.model, data, nstep=single.frame_skip)
-            n += 1
-        return n / (time.perf_counter() - start)
-
     return Stepper(step=step, close=env.close,
-                   notes=lambda: f"its raw physics (mj_step x frame_skip {single.frame_skip}): "
-                                 f"{raw_physics_rate():,.0f} steps/s")
+                   notes=lambda: "different model: compare its rate with the PettingZoo env row; "
+                                 "its ratio column is against the H1/H1-2 limit")
 
 
 REFERENCE = RowKind(
@@ -339,8 +329,8 @@ ROW_KINDS: list[RowKind] = [
             "`reset()` when the episode ends; compare with the BatchSim row at N = 1", worlds=(1,)),
     RowKind("MaMuJoCo Humanoid 9|8 (peer)", mamujoco_peer_step,
             "Gymnasium-Robotics `mamujoco_v1.parallel_env(\"Humanoid\", \"9|8\")`, random actions, "
-            "reset when done; a different model (Gymnasium Humanoid-v5, frame_skip 5), so the note "
-            "gives its own raw physics rate for its overhead", worlds=(1,)),
+            "reset when done; a different model (Gymnasium Humanoid-v5, frame_skip 5), a reference "
+            "point for the PettingZoo env row", worlds=(1,)),
 ]
 
 
