@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_write
+from ..npz import open_npz
 from ..robots.robot import Robot
 from .features import heading_rotation, pose_features
 from .keypoints import Keypoint
@@ -121,17 +122,8 @@ class MLPRetargeter:
     def load(cls, path: str | Path) -> "MLPRetargeter":
         """Read a weights file; errors name the file and the field."""
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"MLP weights not found: {path}")
-        try:
-            data = np.load(path, allow_pickle=False)
-        except Exception as exc:
-            raise ValueError(f"{path}: not a readable .npz weights file ({exc})") from exc
-        with data:
-            fields = ("robot", "joint_names", "keypoint_names", "activation", "info") + _ARRAYS
-            missing = [k for k in fields if k not in data.files]
-            if missing:
-                raise ValueError(f"{path}: missing field(s) {missing}")
+        fields = ("robot", "joint_names", "keypoint_names", "activation", "info") + _ARRAYS
+        with open_npz(path, "MLP weights file", fields) as data:
             d = {k: data[k] for k in fields}
         try:
             return cls(str(d["robot"]), tuple(str(n) for n in d["joint_names"]),

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..atomic import atomic_write
 from ..math import quat_to_rpy
+from ..npz import open_npz
 
 REQUIRED = ("robot", "joint_names", "clip_names", "clip_lengths", "fps", "dof_pos", "root_pos", "root_quat")
 
@@ -139,16 +140,7 @@ class MotionLibrary:
     def load(cls, path: str | Path) -> "MotionLibrary":
         """Read a library file, checking every field; errors name the file and the field."""
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"motion library not found: {path}")
-        try:
-            data = np.load(path, allow_pickle=False)
-        except Exception as exc:  # zipfile/pickle errors: not an npz at all
-            raise ValueError(f"{path}: not a readable .npz motion library ({exc})") from exc
-        with data:
-            missing = [k for k in REQUIRED if k not in data.files]
-            if missing:
-                raise ValueError(f"{path}: missing field(s) {missing}; expected {list(REQUIRED)}")
+        with open_npz(path, "motion library", REQUIRED) as data:
             fields = {k: data[k] for k in REQUIRED}
         lengths = fields["clip_lengths"].astype(np.int64).reshape(-1)
         names = [str(n) for n in fields["clip_names"].reshape(-1)]

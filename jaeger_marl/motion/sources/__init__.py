@@ -14,8 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Mapping
 
-import numpy as np
-
+from ...npz import open_npz
 from ..human import HumanMotion
 
 
@@ -36,11 +35,8 @@ def load_motion(path: str | Path, mapping: Mapping[str, str] | None = None, *,
 
         return load_omomo(path)
     if suffix == ".npz":
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                is_amass = "positions" not in data.files and "poses" in data.files
-        except Exception as exc:
-            raise ValueError(f"{path}: not a readable .npz file ({exc})") from exc
+        with open_npz(path, "motion file") as data:
+            is_amass = "positions" not in data.files and "poses" in data.files
         if not is_amass:
             from .joint_npz import load_joint_npz
 

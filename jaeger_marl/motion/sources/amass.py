@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...npz import open_npz
 from ..human import HumanMotion
 from ..skeleton import BODY_JOINTS
 
@@ -44,11 +45,7 @@ def model_file(model_dir: str | Path, model_type: str, gender: str) -> Path:
 def load_amass(path: str | Path, model_dir: str | Path, gender: str | None = None) -> HumanMotion:
     """Global positions of the 22 body joints from an AMASS parameter file."""
     path = Path(path)
-    try:
-        data = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"motion file not found: {path}") from None
-    with data:
+    with open_npz(path, "AMASS file") as data:
         poses = _field(data, path, "poses").astype(np.float64)
         trans = _field(data, path, "trans").astype(np.float64)
         betas = _field(data, path, "betas").astype(np.float64).reshape(-1)

@@ -11,6 +11,7 @@ from typing import Mapping
 
 import numpy as np
 
+from ...npz import open_npz
 from ..human import HumanMotion, canonical_motion
 
 FIELDS = ("positions", "fps", "joint_names")
@@ -18,17 +19,7 @@ FIELDS = ("positions", "fps", "joint_names")
 
 def load_joint_npz(path: str | Path, mapping: Mapping[str, str] | None = None) -> HumanMotion:
     path = Path(path)
-    try:
-        data = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"motion file not found: {path}") from None
-    except Exception as exc:
-        raise ValueError(f"{path}: not a readable .npz file ({exc})") from exc
-    with data:
-        missing = [k for k in FIELDS if k not in data.files]
-        if missing:
-            raise ValueError(f"{path}: missing field(s) {missing}; a joint-position file needs "
-                             f"{list(FIELDS)} (has {data.files})")
+    with open_npz(path, "joint-position file", FIELDS) as data:
         positions, fps, names = (data[k] for k in FIELDS)
     if not np.issubdtype(positions.dtype, np.number):
         raise ValueError(f"{path}: field 'positions' must be numeric, got dtype {positions.dtype}")
