@@ -34,6 +34,17 @@ from jaeger_marl.task import MODES, REWARD_NAMES, REWARD_TERMS, TaskConfig, WbcT
 AGENTS = ("upper", "lower")
 
 
+
+def lay_out(rows: list[dict], total: int, what: str) -> list[dict]:
+    """Give consecutive rows their [start, stop) slices; the widths must add up to ``total``."""
+    start = 0
+    for row in rows:
+        row["start"], row["stop"] = start, start + row["width"]
+        start += row["width"]
+    if start != total:
+        raise SystemExit(f"documented {what} has {start} values, the task has {total}")
+    return rows
+
 def _num(x: float, digits: int = 6) -> str:
     """Compact number: ``digits`` significant digits, no trailing zeros, no "-0", "1e-8" not "1e-08"."""
     text = f"{x:.{digits}g}"
@@ -92,13 +103,7 @@ def observation_slices(task: WbcTask) -> list[dict]:
                             "pose": "reference joint angles (rad, absolute), whole body"}, scale="1",
              value=lambda: task.ref_dof),
     ]
-    start = 0
-    for row in rows:
-        row["start"], row["stop"] = start, start + row["width"]
-        start += row["width"]
-    if start != task.obs_dim:
-        raise SystemExit(f"documented observation has {start} values, task.obs_dim is {task.obs_dim}")
-    return rows
+    return lay_out(rows, task.obs_dim, "observation")
 
 
 def _check_observation(task: WbcTask) -> None:
@@ -220,12 +225,7 @@ def state_terms(task: WbcTask) -> list[dict]:
         dict(width=1, what="control delay of this world (s)",
              value=lambda: sim.delay_substeps[:, None] * sim.dt),
     ]
-    start = 0
-    for row in rows:
-        row["start"], row["stop"] = start, start + row["width"]
-        start += row["width"]
-    if start != task.state_dim:
-        raise SystemExit(f"documented state has {start} values, task.state_dim is {task.state_dim}")
+    lay_out(rows, task.state_dim, "state")
     for row in rows:
         got = task.state[:, row["start"]:row["stop"]]
         if not np.allclose(got, np.asarray(row["value"](), dtype=np.float64), rtol=1e-5, atol=1e-6):
