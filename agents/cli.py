@@ -8,13 +8,11 @@ import shlex
 import sys
 from pathlib import Path
 
-from .config import available_presets
+from .config import available_presets, available_recipes
 
 
 def load_policy(checkpoint_path: str | Path):
     """(config, actor) from a checkpoint; the actor maps an env tensordict to both groups' actions."""
-    from tensordict.nn import TensorDictSequential
-
     from . import checkpoint as ckpt
     from .config import TrainConfig
     from .policy import build_policy
@@ -27,7 +25,7 @@ def load_policy(checkpoint_path: str | Path):
     env.close()
     for name, module in policy.modules().items():
         module.load_state_dict(state["modules"][name])
-    return cfg, TensorDictSequential(policy.upper, policy.lower)
+    return cfg, policy.acting
 
 
 def compare(cfg, actor, episodes: int, seconds: float, seed: int) -> dict[str, dict[str, float]]:
@@ -52,14 +50,14 @@ def _train(args: argparse.Namespace) -> int:
         cfg = TrainConfig.from_dict(json.loads(config_path.read_text()))
     else:
         overrides = [f"run.robot={args.robot}", f"run.mode={args.mode}", *args.set]
-        cfg = load_config(args.preset, overrides)
+        cfg = load_config(args.preset, overrides, recipe=args.recipe)
         run_dir = Path(args.run_dir) if args.run_dir else None
     run = MappoRun(cfg, run_dir, resume=bool(args.resume))
     with (run.dir / "command.txt").open("a") as f:  # every invocation, resumes included
         f.write(" ".join(shlex.quote(a) for a in ["jaeger-marl", *sys.argv[1:]]) + "\n")
     if args.resume:
         print(f"resumed {run.dir} at {run.trainer.collected_frames} frames", flush=True)
-    print(f"training {cfg.run.robot} in {cfg.run.mode} mode, preset {cfg.preset!r}, "
+    print(f"training {cfg.run.robot} in {cfg.run.mode} mode, recipe {cfg.recipe!r}, preset {cfg.preset!r}, "
           f"{cfg.run.total_frames:,} frames on {cfg.run.num_worlds} worlds -> {run.dir}", flush=True)
     run.train()
     run.close()
@@ -126,7 +124,10 @@ def add_commands(sub) -> None:
     train = sub.add_parser("train", help="train the dual-level controller with MAPPO")
     train.add_argument("--robot", default="h1", choices=("h1", "h1_2"))
     train.add_argument("--mode", default="root", choices=("root", "pose"))
-    train.add_argument("--preset", default="quick", choices=available_presets())
+    train.add_argument("--preset", default="quick", choices=available_presets(),
+                       help="sizes and budgets (default quick)")
+    train.add_argument("--recipe", default="jaeger", choices=available_recipes(),
+                       help="what is trained and how: the curriculum and the architecture (default jaeger)")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override a config value, e.g. ppo.lr=3e-4 or task.terrain=rough")
     train.add_argument("--run-dir", help="where to write the run (default runs/<name>)")

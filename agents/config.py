@@ -1,5 +1,6 @@
-"""Training configuration: dataclasses whose defaults are the paper's values, named presets in
-TOML (``agents/presets/*.toml``), and ``--set section.key=value`` overrides from the CLI."""
+"""Training configuration: dataclasses whose defaults are the paper's values, named presets
+(sizes and budgets, ``agents/presets/*.toml``) and recipes (what is trained and how,
+``agents/recipes/*.toml``) in TOML, and ``--set section.key=value`` overrides from the CLI."""
 
 from __future__ import annotations
 
@@ -10,10 +11,13 @@ from pathlib import Path
 from typing import Any
 
 PRESETS_DIR = Path(__file__).with_name("presets")
+RECIPES_DIR = Path(__file__).with_name("recipes")
 
 
 @dataclass
 class ModelConfig:
+    # "dual": MLP upper + transformer lower (JAEGER); "single": one transformer, whole body.
+    architecture: str = "dual"
     # Lower body: Gated Transformer-XL (paper appendix, "Transformer Architecture Parameters").
     embed_dim: int = 384
     num_heads: int = 6
@@ -44,6 +48,25 @@ class PPOConfig:
 
 
 @dataclass
+class CurriculumConfig:
+    """JAEGER's training recipe (paper section 3.3), as an ordered subset of three stages:
+    ``base`` (the lower body alone, upper body held at its default pose), ``init`` (supervised
+    initialisation: upper actor by MSE to the reference, lower actor by KL to the frozen base
+    policy, reference amplitude ``init_amplitude``), ``rl`` (PPO on both, full amplitude)."""
+
+    stages: tuple[str, ...] = ("rl",)
+    # Stage lengths as fractions of run.total_frames (the last stage takes what is left), so
+    # recipes with the same total_frames have equal budgets.
+    base_fraction: float = 0.3
+    init_fraction: float = 0.1
+    # Also leave the base stage once finished episodes last this long on average (s; 0 = off).
+    base_until_episode_s: float = 0.0
+    init_amplitude: float = 0.5
+    mse_coeff: float = 1.0
+    kl_coeff: float = 1.0
+
+
+@dataclass
 class RunConfig:
     robot: str = "h1"
     mode: str = "root"
@@ -68,8 +91,10 @@ class TrainConfig:
     run: RunConfig = field(default_factory=RunConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     task: dict[str, Any] = field(default_factory=dict)  # TaskConfig overrides
     preset: str = "paper"
+    recipe: str = "rl"
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -138,18 +163,32 @@ def parse_override(text: str) -> dict[str, Any]:
     return out
 
 
+def _names(folder: Path) -> list[str]:
+    return sorted(p.stem for p in folder.glob("*.toml"))
+
+
 def available_presets() -> list[str]:
-    return sorted(p.stem for p in PRESETS_DIR.glob("*.toml"))
+    return _names(PRESETS_DIR)
 
 
-def load_config(preset: str = "paper", overrides: list[str] = ()) -> TrainConfig:
-    """A preset's config with ``key=value`` overrides applied, in order."""
-    path = PRESETS_DIR / f"{preset}.toml"
+def available_recipes() -> list[str]:
+    return _names(RECIPES_DIR)
+
+
+def _apply_file(cfg: TrainConfig, folder: Path, name: str, kind: str) -> None:
+    path = folder / f"{name}.toml"
     if not path.is_file():
-        raise ValueError(f"unknown preset {preset!r}; available: {available_presets()}")
-    cfg = TrainConfig(preset=preset)
+        raise ValueError(f"unknown {kind} {name!r}; available: {_names(folder)}")
     with path.open("rb") as f:
         apply(cfg, tomllib.load(f))
+
+
+def load_config(preset: str = "paper", overrides: list[str] = (), recipe: str = "rl") -> TrainConfig:
+    """A preset (sizes, budgets) with a recipe (what is trained, how) on top, then ``key=value``
+    overrides, in order."""
+    cfg = TrainConfig(preset=preset, recipe=recipe)
+    _apply_file(cfg, PRESETS_DIR, preset, "preset")
+    _apply_file(cfg, RECIPES_DIR, recipe, "recipe")
     for text in overrides:
         apply(cfg, parse_override(text))
     return cfg

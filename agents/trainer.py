@@ -16,28 +16,31 @@ import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
-from torchrl.trainers import DefaultOptimizationStepper, Trainer, TrainerHookBase
+from torchrl.trainers import Trainer, TrainerHookBase
 
 from jaeger_marl.envs.torchrl_env import HumanoidWbcTorchEnv
 
 from . import checkpoint as ckpt
-from .config import TrainConfig
+from .config import ModelConfig, TrainConfig
+from .curriculum import BASE, Curriculum, StageStepper, needs_base_companion
 from .hooks import AdvantageHook, MinibatchIterator, ReturnScale, StatelessHook, TrainingStats
 from .run_logger import RunLogger
-from .mappo import DualPPOLoss, make_gae
-from .policy import DualPolicy, build_policy, memory_primer
+from .mappo import GroupPPOLoss, make_gae
+from .policy import ActorCritic, build_policy, memory_primer
 
 
-def make_env(cfg: TrainConfig, num_worlds: int | None = None, seed: int | None = None) -> TransformedEnv:
-    """The batched env of a config, with the transformer-memory primer."""
+def make_env(cfg: TrainConfig, num_worlds: int | None = None, seed: int | None = None,
+             companions: dict[str, ModelConfig] | None = None) -> TransformedEnv:
+    """The batched env of a config, with the transformer-memory primer of the acting policy and
+    of any ``companions`` (prefix -> their model config)."""
     base = HumanoidWbcTorchEnv(cfg.run.robot, cfg.run.mode, num_worlds or cfg.run.num_worlds,
                                device=cfg.run.device, seed=cfg.run.seed if seed is None else seed,
                                **cfg.task)
-    return TransformedEnv(base, memory_primer(base, cfg.model))
+    return TransformedEnv(base, memory_primer(base, {"": cfg.model, **(companions or {})}))
 
 
 def run_name(cfg: TrainConfig) -> str:
-    return cfg.run.name or f"{cfg.run.robot}-{cfg.run.mode}-{cfg.preset}-s{cfg.run.seed}"
+    return cfg.run.name or f"{cfg.run.robot}-{cfg.run.mode}-{cfg.recipe}-{cfg.preset}-s{cfg.run.seed}"
 
 
 def fresh_run_dir(cfg: TrainConfig) -> Path:
@@ -104,25 +107,28 @@ class MappoRun:
         self.dir.mkdir(parents=True, exist_ok=True)
         (self.dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
 
-        self.env = make_env(cfg)
-        self.policy: DualPolicy = build_policy(self.env, cfg.model)
-        self.policy.critic.to(cfg.run.device)
-        for module in (self.policy.upper, self.policy.lower):
-            module.to(cfg.run.device)
         ppo = cfg.ppo
         if ppo.frames_per_batch % cfg.run.num_worlds:
             raise ValueError(f"ppo.frames_per_batch ({ppo.frames_per_batch}) must be a multiple of "
                              f"run.num_worlds ({cfg.run.num_worlds})")
-        self.collector = Collector(self.env, TensorDictSequential(self.policy.upper, self.policy.lower),
+        with_base = needs_base_companion(cfg.curriculum)
+        self.env = make_env(cfg, companions={BASE: cfg.model} if with_base else None)
+        self.policy: ActorCritic = build_policy(self.env, cfg.model)
+        transformer = "whole" if cfg.model.architecture == "single" else "lower"
+        self.companions = {BASE: self.policy.frozen_copy(BASE, (transformer,))} if with_base else {}
+        for module in (*self.policy.modules().values(), *self.companions.values()):
+            module.to(cfg.run.device)
+        self.collector = Collector(self.env, TensorDictSequential(self.policy.acting, *self.companions.values()),
                                    frames_per_batch=ppo.frames_per_batch, total_frames=cfg.run.total_frames,
                                    device=cfg.run.device, auto_register_policy_transforms=False)
-        self.loss = DualPPOLoss(self.policy, ppo)
+        self.loss = GroupPPOLoss(self.policy, ppo)
+        self.stepper = StageStepper()
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=ppo.lr, betas=tuple(ppo.betas))
         self.logger = RunLogger(self.dir)
         self.trainer = Trainer(collector=self.collector, total_frames=cfg.run.total_frames, frame_skip=1,
                                optim_steps_per_batch=ppo.num_minibatches, loss_module=self.loss,
                                optimizer=self.optimizer,
-                               optimization_stepper=DefaultOptimizationStepper(),
+                               optimization_stepper=self.stepper,
                                logger=self.logger, clip_grad_norm=True,
                                clip_norm=ppo.max_grad_norm, progress_bar=progress_bar,
                                log_interval=ppo.frames_per_batch - 1, num_epochs=ppo.num_epochs,
@@ -133,6 +139,9 @@ class MappoRun:
             "advantage": AdvantageHook(make_gae(self.policy, ppo), scale),
             "minibatches": MinibatchIterator(ppo.num_minibatches, seed=cfg.run.seed),
             "training_stats": TrainingStats(),
+            "curriculum": Curriculum(cfg.curriculum, self.policy, self.env.base_env.task, self.stepper,
+                                     self.companions, cfg.run.total_frames,
+                                     full_amplitude=cfg.task.get("amplitude_scale", 1.0)),
             "checkpointer": Checkpointer(self, cfg.run.checkpoint_every_frames),
         }
         if cfg.run.max_minutes > 0:
@@ -169,6 +178,7 @@ class MappoRun:
         return {
             "config": self.cfg.to_dict(),
             "modules": {k: m.state_dict() for k, m in self.policy.modules().items()},
+            "companions": {k: m.state_dict() for k, m in self.companions.items()},
             "optimizer": self.optimizer.state_dict(),
             "trainer": {"collected_frames": self.trainer.collected_frames,
                         "optim_count": self.trainer._optim_count},
@@ -185,6 +195,8 @@ class MappoRun:
     def _restore(self, state: dict) -> None:
         for name, module in self.policy.modules().items():
             module.load_state_dict(state["modules"][name])
+        for name, module in self.companions.items():
+            module.load_state_dict(state["companions"][name])
         self.optimizer.load_state_dict(state["optimizer"])
         self.trainer.collected_frames = state["trainer"]["collected_frames"]
         self.trainer._optim_count = state["trainer"]["optim_count"]

@@ -6,7 +6,7 @@ the zero-action policy on the same 32 robots for 10 s episodes, and writes
 eval.json, config.json, the run's metrics.csv).
 
     python benchmarks/learning.py --minutes 30
-    python benchmarks/learning.py --from-run runs/h1-root-cpu-s0     # summarise a finished run
+    python benchmarks/learning.py --from-run runs/h1-root-rl-cpu-s0     # summarise a finished run
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ OUT = Path(__file__).with_name("results") / "learning"
 
 
 def train(run_dir: Path, minutes: float, extra: list[str]) -> None:
-    command = ["jaeger-marl", "train", "--robot", "h1", "--mode", "root", "--preset", "cpu",
+    command = ["jaeger-marl", "train", "--robot", "h1", "--mode", "root", "--preset", "cpu", "--recipe", "rl",
                "--set", "run.total_frames=1000000000", "--set", f"run.max_minutes={minutes:g}",
                "--set", "run.eval_episodes=32", "--set", "run.eval_seconds=10",
                *[a for s in extra for a in ("--set", s)], "--run-dir", str(run_dir)]

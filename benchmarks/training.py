@@ -24,7 +24,6 @@ import time
 from pathlib import Path
 
 import torch
-from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import step_mdp
 
 from jaeger_marl.agents.config import load_config
@@ -56,7 +55,7 @@ def collection_rate(cfg, torch_threads: int, steps: int = 100) -> float:
     torch.set_num_threads(torch_threads)
     env = make_env(cfg)
     policy = build_policy(env, cfg.model)
-    actor = TensorDictSequential(policy.upper, policy.lower)
+    actor = policy.acting
     td = env.reset()
     with torch.no_grad():
         for _ in range(10):
@@ -93,7 +92,7 @@ def inference_latency(cfg, repeats: int = 2000) -> float:
     env = make_env(cfg, num_worlds=1)
     task = env.base_env.task
     policy = build_policy(env, cfg.model)
-    deployed = DeployedPolicy(policy.upper_net, policy.lower_net, task.robot.upper_idx,
+    deployed = DeployedPolicy(policy.nets["upper"], policy.nets["lower"], task.robot.upper_idx,
                               task.robot.lower_idx, task.robot.default_pose, task.robot.action_scale)
     upper, lower = task.upper_obs[0].copy(), task.lower_obs[0].copy()
     for _ in range(100):

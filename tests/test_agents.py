@@ -14,12 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import step_mdp
 
 from jaeger_marl.agents.config import load_config
 from jaeger_marl.agents.evaluate import ROOT_METRICS, evaluate
-from jaeger_marl.agents.mappo import DualPPOLoss, make_gae, shared_reward
+from jaeger_marl.agents.mappo import GroupPPOLoss, make_gae, shared_reward
 from jaeger_marl.agents.networks import GatedTransformerXL, LowerActor, MLPActor
 from jaeger_marl.agents.policy import MEMORY, MEMORY_VALID, build_policy
 from jaeger_marl.agents.trainer import MappoRun, make_env
@@ -89,7 +88,7 @@ def test_partial_reset_clears_only_that_worlds_memory():
     cfg = tiny_config()
     env = make_env(cfg, num_worlds=3)
     policy = build_policy(env, cfg.model)
-    actor = TensorDictSequential(policy.upper, policy.lower)
+    actor = policy.acting
     td = env.reset()
     assert not td[MEMORY_VALID].any() and not td[MEMORY].any()
     for _ in range(3):
@@ -109,10 +108,10 @@ def test_rollout_and_update_give_the_same_distribution():
     env = make_env(cfg)
     policy = build_policy(env, cfg.model)
     with torch.no_grad():
-        td = env.rollout(16, TensorDictSequential(policy.upper, policy.lower), break_when_any_done=False)
+        td = env.rollout(16, policy.acting, break_when_any_done=False)
     flat = td.reshape(-1)
     stored = flat[("lower", "action_log_prob")].clone()
-    dist = policy.lower.get_dist(flat.clone())
+    dist = policy.actors["lower"].get_dist(flat.clone())
     torch.testing.assert_close(dist.log_prob(flat[("lower", "action")]), stored, rtol=1e-5, atol=1e-5)
     env.close()
 
@@ -124,12 +123,12 @@ def test_loss_decreases_on_a_fixed_batch():
     env = make_env(cfg)
     policy = build_policy(env, cfg.model)
     with torch.no_grad():
-        batch = env.rollout(32, TensorDictSequential(policy.upper, policy.lower),
+        batch = env.rollout(32, policy.acting,
                             break_when_any_done=False)
     batch = shared_reward(batch)
     with torch.no_grad():
         make_gae(policy, cfg.ppo)(batch)
-    loss = DualPPOLoss(policy, cfg.ppo)
+    loss = GroupPPOLoss(policy, cfg.ppo)
     flat = batch.reshape(-1)
     out = loss(flat)
     assert {"loss_objective_upper", "loss_objective_lower", "loss_critic",
@@ -153,11 +152,11 @@ def test_loss_decreases_on_a_fixed_batch():
 def test_two_iteration_training_run(tmp_path):
     cfg = tiny_config("run.total_frames=128")
     run = MappoRun(cfg, tmp_path / "run", progress_bar=False)
-    before = {k: v.clone() for k, v in run.policy.lower.state_dict().items()}
+    before = {k: v.clone() for k, v in run.policy.actors["lower"].state_dict().items()}
     run.train()
     run.close()
     assert run.trainer.collected_frames == 128
-    after = run.policy.lower.state_dict()
+    after = run.policy.actors["lower"].state_dict()
     assert any(not torch.equal(before[k], after[k]) for k in before)
     rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
     metrics = {line.split(",")[1] for line in rows[1:]}
@@ -170,14 +169,14 @@ def test_two_iteration_training_run(tmp_path):
 
 def _final_params(run_dir: Path) -> dict:
     state = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False)
-    return state["modules"]
+    return {**state["modules"], **{f"companion/{k}": v for k, v in state["companions"].items()}}
 
 
 TRAIN_SCRIPT = """
 import sys
 from jaeger_marl.agents.config import load_config
 from jaeger_marl.agents.trainer import MappoRun
-cfg = load_config("quick", sys.argv[2:])
+cfg = load_config("quick", sys.argv[2:], recipe="jaeger")  # crosses all three stages
 from pathlib import Path
 resume = (Path(sys.argv[1]) / "checkpoints" / "last.pt").exists()
 run = MappoRun(cfg, sys.argv[1], progress_bar=False, resume=resume)
@@ -294,5 +293,5 @@ def test_default_run_directories_never_collide(tmp_path):
     first = MappoRun(cfg, progress_bar=False)
     first.train()
     first.close()
-    assert first.dir == tmp_path / "h1-root-quick-s0"
-    assert fresh_run_dir(cfg) == tmp_path / "h1-root-quick-s0-2"
+    assert first.dir == tmp_path / "h1-root-rl-quick-s0"
+    assert fresh_run_dir(cfg) == tmp_path / "h1-root-rl-quick-s0-2"

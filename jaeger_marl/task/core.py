@@ -73,6 +73,7 @@ class WbcTask:
 
         d = self.robot.num_dof
         self.obs_dim = 11 + 4 * d
+        self.reference_slice = slice(11 + 3 * d, 11 + 4 * d)  # reference joints in a per-step observation
         self.history = max(cfg.lower_history, cfg.upper_history)
         self._ring = np.zeros((n, 2 * self.history, self.obs_dim), dtype=np.float32)
         self._slot = 0
@@ -119,6 +120,13 @@ class WbcTask:
         low = np.maximum(-1.0, (rng[:, 0] - q0) / scale)
         high = np.minimum(1.0, (rng[:, 1] - q0) / scale)
         return low.astype(np.float32), high.astype(np.float32)
+
+    def set_curriculum(self, *, amplitude_scale: float, hold_upper_default: bool) -> None:
+        """Change the curriculum knobs mid-run; running episodes follow from their next step."""
+        if not 0.0 <= amplitude_scale <= 2.0:
+            raise ValueError(f"amplitude_scale must be in [0, 2], got {amplitude_scale}")
+        self.config.amplitude_scale = float(amplitude_scale)
+        self.config.hold_upper_default = bool(hold_upper_default)
 
     def seed(self, seed: Optional[int]) -> None:
         """Reseed every random draw (commands, clips, randomisation, pushes) from one seed."""
@@ -309,7 +317,7 @@ class WbcTask:
         o[ids, 11:11 + d] = (sim.joint_pos[ids] - r.default_pose) * cfg.dof_pos_scale
         o[ids, 11 + d:11 + 2 * d] = sim.joint_vel[ids] * cfg.dof_vel_scale
         o[ids, 11 + 2 * d:11 + 3 * d] = self.actions[ids]
-        o[ids, 11 + 3 * d:11 + 4 * d] = self.ref_dof[ids]
+        o[ids, self.reference_slice] = self.ref_dof[ids]
 
         st = self.state
         st[ids, :self.obs_dim] = o[ids]
