@@ -36,11 +36,54 @@ def compare(cfg, actor, episodes: int, seconds: float, seed: int) -> dict[str, d
             "zero-action": evaluate(cfg, None, episodes=episodes, seconds=seconds, seed=seed)}
 
 
+def _record_command(run_dir: Path) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with (run_dir / "command.txt").open("a") as f:  # every invocation, resumes included
+        f.write(" ".join(shlex.quote(a) for a in ["jaeger-marl", *sys.argv[1:]]) + "\n")
+
+
+def _train_mappo(cfg, run_dir: Path | None, resume: bool):
+    """(run directory, saved actor, learning-curve data) of a MAPPO recipe."""
+    from .trainer import MappoRun
+
+    run = MappoRun(cfg, run_dir, resume=resume)
+    _record_command(run.dir)
+    if resume:
+        print(f"resumed {run.dir} at {run.trainer.collected_frames} frames", flush=True)
+    print(f"training {cfg.run.robot} in {cfg.run.mode} mode, recipe {cfg.recipe!r}, preset {cfg.preset!r}, "
+          f"{cfg.run.total_frames:,} frames on {cfg.run.num_worlds} worlds -> {run.dir}", flush=True)
+    run.train()
+    run.close()
+    _, actor = load_policy(run.checkpoint_path)  # the saved actor, exactly what eval/play use
+    return run.dir, actor, {"checkpoint": run.checkpoint_path, "metrics": run.dir / "metrics.csv",
+                            "dt": run.env.base_env.task.dt}
+
+
+def _train_rsl_rl(cfg, run_dir: Path | None, resume: bool):
+    from . import rsl_rl_baseline
+    from .trainer import fresh_run_dir
+
+    if resume:
+        raise ValueError("--resume: rsl_rl baseline runs keep no mid-run checkpoint; start the run again")
+    run_dir = run_dir or fresh_run_dir(cfg)
+    if (run_dir / "policy.pt").exists():
+        raise FileExistsError(f"{run_dir} already holds an rsl_rl run; choose another --run-dir")
+    _record_command(run_dir)
+    (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    print(f"training {cfg.run.robot} in {cfg.run.mode} mode with rsl_rl's PPO (single MLP), preset "
+          f"{cfg.preset!r}, {cfg.run.total_frames:,} frames on {cfg.run.num_worlds} worlds -> {run_dir}", flush=True)
+    policy = rsl_rl_baseline.train(cfg, run_dir)
+    from jaeger_marl.robots import get_robot
+
+    return run_dir, rsl_rl_baseline.load_actor(run_dir, get_robot(cfg.run.robot)), {"policy": policy}
+
+
 def _train(args: argparse.Namespace) -> int:
+    from jaeger_marl.atomic import atomic_write
+
     from .config import TrainConfig, load_config
     from .evaluate import markdown_table
     from .plots import learning_curve
-    from .trainer import MappoRun
 
     if args.resume:
         run_dir = Path(args.resume)
@@ -52,26 +95,43 @@ def _train(args: argparse.Namespace) -> int:
         overrides = [f"run.robot={args.robot}", f"run.mode={args.mode}", *args.set]
         cfg = load_config(args.preset, overrides, recipe=args.recipe)
         run_dir = Path(args.run_dir) if args.run_dir else None
-    run = MappoRun(cfg, run_dir, resume=bool(args.resume))
-    with (run.dir / "command.txt").open("a") as f:  # every invocation, resumes included
-        f.write(" ".join(shlex.quote(a) for a in ["jaeger-marl", *sys.argv[1:]]) + "\n")
-    if args.resume:
-        print(f"resumed {run.dir} at {run.trainer.collected_frames} frames", flush=True)
-    print(f"training {cfg.run.robot} in {cfg.run.mode} mode, recipe {cfg.recipe!r}, preset {cfg.preset!r}, "
-          f"{cfg.run.total_frames:,} frames on {cfg.run.num_worlds} worlds -> {run.dir}", flush=True)
-    run.train()
-    run.close()
-    dt = run.env.base_env.task.dt
-    _, actor = load_policy(run.checkpoint_path)  # the saved actor, exactly what eval/play use
+    train = _train_rsl_rl if cfg.recipe == "rsl_rl" else _train_mappo
+    run_dir, actor, outputs = train(cfg, run_dir, bool(args.resume))
     rows = compare(cfg, actor, cfg.run.eval_episodes, cfg.run.eval_seconds, seed=cfg.run.seed + 1000)
-    (run.dir / "eval.json").write_text(json.dumps(rows, indent=2))
-    plot = learning_curve(run.dir / "metrics.csv", run.dir / "learning_curve.png", dt,
-                          baseline=rows["zero-action"])
+    with atomic_write(run_dir / "eval.json") as f:  # its presence means the run is complete
+        f.write(json.dumps(rows, indent=2).encode())
+    if "metrics" in outputs:
+        outputs["plot"] = learning_curve(outputs["metrics"], run_dir / "learning_curve.png",
+                                         outputs.pop("dt"), baseline=rows["zero-action"])
     print(f"\nevaluation: {cfg.run.eval_episodes} robots x {cfg.run.eval_seconds:g} s, deterministic actions")
     print(markdown_table(rows))
-    print(f"\nrun directory: {run.dir}\n  checkpoint: {run.checkpoint_path}\n  metrics:    "
-          f"{run.dir / 'metrics.csv'} (and tensorboard/)\n  plot:       {plot}\n  config:     "
-          f"{run.dir / 'config.json'}")
+    print(f"\nrun directory: {run_dir}")
+    for name, path in {**outputs, "config": run_dir / "config.json"}.items():
+        print(f"  {name + ':':<11} {path}")
+    return 0
+
+
+def _distill(args: argparse.Namespace) -> int:
+    from .distill import DistillRun
+    from .evaluate import evaluate, markdown_table
+
+    run = DistillRun({"root": args.root, "pose": args.pose}, args.run_dir, args.frames, lr=args.lr)
+    _record_command(run.dir)
+    print(f"distilling {args.root} (root) and {args.pose} (pose) into one network, "
+          f"{args.frames:,} frames -> {run.dir}", flush=True)
+    path = run.train()
+    cfg, student = load_policy(path)
+    tables = {}
+    for mode, teacher_path in (("root", args.root), ("pose", args.pose)):
+        mode_cfg, teacher = load_policy(teacher_path)
+        cfg.run.mode = mode
+        kw = dict(episodes=args.episodes, seconds=args.seconds, seed=args.seed)
+        tables[mode] = {f"{mode} teacher": evaluate(mode_cfg, teacher, **kw),
+                        "distilled student": evaluate(cfg, student, **kw)}
+        print(f"\n{mode} mode: {args.episodes} robots x {args.seconds:g} s")
+        print(markdown_table(tables[mode]))
+    (run.dir / "eval.json").write_text(json.dumps(tables, indent=2))
+    print(f"\nstudent checkpoint: {path} (evaluate with jaeger-marl eval {path} --mode root|pose)")
     return 0
 
 
@@ -79,6 +139,8 @@ def _eval(args: argparse.Namespace) -> int:
     from .evaluate import markdown_table
 
     cfg, actor = load_policy(args.checkpoint)
+    if args.mode:
+        cfg.run.mode = args.mode
     rows = compare(cfg, actor, args.episodes, args.seconds, args.seed)
     print(f"{cfg.run.robot}, {cfg.run.mode} mode: {args.episodes} robots x {args.seconds:g} s")
     print(markdown_table(rows))
@@ -140,7 +202,20 @@ def add_commands(sub) -> None:
     ev.add_argument("--seconds", type=float, default=10.0)
     ev.add_argument("--seed", type=int, default=12345)
     ev.add_argument("--json", help="also write the metrics to this file")
+    ev.add_argument("--mode", choices=("root", "pose"),
+                    help="evaluate in this mode instead of the training mode (distilled students)")
     ev.set_defaults(func=_eval)
+
+    distill = sub.add_parser("distill", help="distil a root-mode and a pose-mode controller into one")
+    distill.add_argument("--root", required=True, help="checkpoint of the root-mode teacher")
+    distill.add_argument("--pose", required=True, help="checkpoint of the pose-mode teacher")
+    distill.add_argument("--run-dir", default="runs/distilled")
+    distill.add_argument("--frames", type=int, default=500_000)
+    distill.add_argument("--lr", type=float, default=3e-4)
+    distill.add_argument("--episodes", type=int, default=32)
+    distill.add_argument("--seconds", type=float, default=10.0)
+    distill.add_argument("--seed", type=int, default=12345)
+    distill.set_defaults(func=_distill)
 
     play = sub.add_parser("play", help="render a checkpoint's policy to a video (headless)")
     play.add_argument("checkpoint")

@@ -1,7 +1,7 @@
 """The paper's evaluation metrics for one mode (section 4 and HOVER's evaluator definitions).
 
-Every world runs one episode of ``seconds`` with deterministic actions (the Gaussian means); an
-error is averaged over the frames a robot is still up, then over robots. Root mode:
+Every world runs one episode of ``seconds`` with deterministic actions (the Gaussian means), on
+the clips held out from training when the policy was trained on the ``train`` split; an error is averaged over the frames a robot is still up, then over robots. Root mode:
 E_root_lin_vel = ||v_cmd,xy - v_xy|| in the heading frame (m/s), E_root_ang_vel = |yaw-rate error|
 (rad/s), E_upper_j = mean |q_ref - q| over upper joints (rad). Pose mode adds the root velocity,
 height, roll, pitch and yaw errors and E_lower_j. ``survival`` is the fraction of robots that did
@@ -53,6 +53,8 @@ def evaluate(cfg: TrainConfig, actor: Optional[Callable[[TensorDictBase], Tensor
 
     eval_cfg = TrainConfig.from_dict(cfg.to_dict())
     eval_cfg.task["episode_length_s"] = seconds
+    if eval_cfg.task.get("clips") == "train":  # the paper's protocol: clips held out from training
+        eval_cfg.task["clips"] = "eval"
     env = make_env(eval_cfg, num_worlds=episodes, seed=seed)
     task = env.base_env.task
     names = ROOT_METRICS if task.config.mode == "root" else POSE_METRICS

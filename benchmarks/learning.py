@@ -27,7 +27,7 @@ def train(run_dir: Path, minutes: float, extra: list[str]) -> None:
                "--set", "run.total_frames=1000000000", "--set", f"run.max_minutes={minutes:g}",
                "--set", "run.eval_episodes=32", "--set", "run.eval_seconds=10",
                *[a for s in extra for a in ("--set", s)], "--run-dir", str(run_dir)]
-    subprocess.run(command, check=True)
+    subprocess.run([sys.executable, "-m", "jaeger_marl.cli", *command[1:]], check=True)
 
 
 def last_value(metrics_csv: Path, metric: str) -> tuple[int, float]:

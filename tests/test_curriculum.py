@@ -3,6 +3,8 @@ the recipes."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -160,3 +162,91 @@ def test_single_transformer_acts_for_the_whole_body():
     loc, _ = policy.gaussian(flat.clone(), "upper")
     assert loc.shape[-1] == robot.upper_idx.size
     env.close()
+
+
+# ------------------------------------------------------------------ the rsl_rl baseline
+def test_rsl_rl_vec_env_serves_the_gym_views_contract():
+    from jaeger_marl.agents.rsl_rl_baseline import RslRlVecEnv, as_actor, train_config
+
+    cfg = tiny("rsl_rl", "task.episode_length_s=0.1")
+    env = RslRlVecEnv(cfg)
+    task = env.task
+    obs = env.get_observations()
+    assert obs["policy"].shape == (4, task.config.lower_history * task.obs_dim)
+    assert obs["critic"].shape == (4, task.state_dim)
+    for step in range(1, 6):
+        obs, rewards, dones, extras = env.step(torch.zeros(4, env.num_actions))
+        assert rewards.shape == (4,) and dones.shape == (4,)
+        if step < 5:  # (at step 5 the worlds restart, which clears the task's reward buffer)
+            np.testing.assert_allclose(rewards.numpy(), task.reward.astype(np.float32))
+    # 0.1 s episodes end by truncation at step 5: reported as time-outs, then restarted in place
+    assert dones.all() and extras["time_outs"].all() and (task.steps == 0).all()
+    assert "/reward/alive" in extras["log"]
+    rc = train_config(cfg)
+    assert rc["num_steps_per_env"] * cfg.run.num_worlds == cfg.ppo.frames_per_batch
+    assert rc["algorithm"]["learning_rate"] == cfg.ppo.lr and rc["algorithm"]["schedule"] == "fixed"
+    # the trained MLP acts on the TorchRL env's keys, split into the two groups
+    mlp = torch.nn.Linear(obs["policy"].shape[1], env.num_actions)
+    env.close()
+    tenv = make_env(cfg, num_worlds=2)
+    td = as_actor(mlp, task.robot)(tenv.reset())
+    whole = mlp(td[("lower", "observation")])
+    torch.testing.assert_close(td[("upper", "action")], whole[..., task.robot.upper_idx])
+    tenv.close()
+
+
+def test_rsl_rl_recipe_trains_and_evaluates_through_the_cli(tmp_path, capsys):
+    from jaeger_marl.cli import main
+
+    run_dir = tmp_path / "rsl"
+    args = ["train", "--recipe", "rsl_rl", "--run-dir", str(run_dir),
+            *[a for s in [*TINY, "run.total_frames=128"] for a in ("--set", s)]]
+    assert main(args) == 0
+    rows = json.loads((run_dir / "eval.json").read_text())
+    assert set(rows) == {"trained", "zero-action"} and 0.0 <= rows["trained"]["survival"] <= 1.0
+    assert (run_dir / "policy.pt").is_file()
+    assert main(args) == 2  # never overwrites a finished run
+    assert "already holds" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------- distillation
+@pytest.fixture(scope="module")
+def teachers(tmp_path_factory):
+    root = tmp_path_factory.mktemp("teachers")
+    paths = {}
+    for mode in ("root", "pose"):
+        run = MappoRun(tiny("rl", f"run.mode={mode}", "run.total_frames=64"), root / mode, progress_bar=False)
+        run.train()
+        run.close()
+        paths[mode] = run.checkpoint_path
+    return paths
+
+
+def test_distillation_fits_the_matching_teacher_in_both_modes(teachers, tmp_path):
+    from jaeger_marl.agents.distill import DistillRun
+
+    run = DistillRun(teachers, tmp_path / "student", total_frames=640, lr=3e-3, progress_bar=False)
+    batch = next(iter(run.collector))
+    assert batch.shape[0] == 4  # two worlds per mode, concatenated
+    # the recorded labels are the matching teacher's own means: here the (memoryless) upper MLP's
+    for rows, mode in ((slice(0, 2), "root"), (slice(2, 4), "pose")):
+        teacher_upper = run.teachers[mode].nets["upper"]
+        with torch.no_grad():
+            expected, _ = teacher_upper(batch[rows][("upper", "observation")])
+        torch.testing.assert_close(batch[rows][("teacher", "upper", "loc")], expected)
+    assert ("teacher", "lower", "loc") in batch.keys(True)
+    path = run.train()
+    for group in ("upper", "lower"):
+        losses = [v for _, v in metric_rows(tmp_path / "student", f"loss_imitation_{group}")]
+        assert len(losses) >= 4 and losses[-1] < losses[0]
+    state = torch.load(path, weights_only=False)
+    assert state["config"]["recipe"] == "distilled" and set(state["modules"]) == {"upper", "lower", "critic"}
+    with pytest.raises(FileExistsError, match="already holds"):
+        DistillRun(teachers, tmp_path / "student", total_frames=64, progress_bar=False)
+
+
+def test_distillation_checks_the_teachers_modes(teachers, tmp_path):
+    from jaeger_marl.agents.distill import DistillRun
+
+    with pytest.raises(ValueError, match="--root: .* trained in 'pose' mode"):
+        DistillRun({"root": teachers["pose"], "pose": teachers["pose"]}, tmp_path / "s", total_frames=64)

@@ -474,3 +474,13 @@ def test_pose_mode_start_is_grounded_when_the_pose_is_not_the_clips(knob):
     if knob.get("hold_upper_default"):
         up = task.robot.upper_idx
         np.testing.assert_allclose(task.sim.joint_pos[:, up], np.tile(task.robot.default_pose[up], (4, 1)))
+
+
+def test_train_and_eval_clip_sets_are_disjoint_and_cover_the_library():
+    sets = {name: WbcTask("h1", 1, TaskConfig(clips=name, procedural_clips=10), seed=0).library
+            for name in ("all", "train", "eval")}
+    names = {k: {c.name for c in lib.clips} for k, lib in sets.items()}
+    assert names["train"].isdisjoint(names["eval"])
+    assert names["train"] | names["eval"] == names["all"] and len(names["eval"]) == 2
+    with pytest.raises(ValueError, match="clips must be one of"):
+        TaskConfig(clips="test")

@@ -8,6 +8,7 @@ from typing import Any, Mapping, Optional
 from ..sim.randomization import Randomization
 
 MODES = ("root", "pose")
+CLIP_SETS = ("all", "train", "eval")
 
 
 @dataclass
@@ -33,6 +34,10 @@ class TaskConfig:
     hold_upper_default: bool = False  # stage 1: upper body held at the default pose
     motion_library: Optional[str] = None  # path to a MotionLibrary .npz; None = procedural clips
     procedural_clips: int = 32
+    # Which clips: "all", or a seeded split of them, "train" or the held-out "eval" (evaluation
+    # set of the paper's protocol); holdout_fraction of the clips are held out.
+    clips: str = "all"
+    holdout_fraction: float = 0.2
     # Observation scales (unitree_rl_gym): angular velocity, joint velocity, velocity commands.
     ang_vel_scale: float = 0.25
     dof_pos_scale: float = 1.0
@@ -61,6 +66,8 @@ class TaskConfig:
             lo, hi = getattr(self, name)
             if lo > hi:
                 raise ValueError(f"{name}: range low > high: {(lo, hi)}")
+        if self.clips not in CLIP_SETS:
+            raise ValueError(f"clips must be one of {CLIP_SETS}, got {self.clips!r}")
         if self.episode_length_s <= 0:
             raise ValueError(f"episode_length_s must be > 0, got {self.episode_length_s}")
         if not 0.0 <= self.amplitude_scale <= 2.0:

@@ -108,10 +108,15 @@ class WbcTask:
     def _load_library(self) -> MotionLibrary:
         cfg = self.config
         if cfg.motion_library is not None:
-            return MotionLibrary.load(cfg.motion_library)
-        if self.robot.name in ("h1", "h1_2"):
-            return _default_library(self.robot.name, cfg.procedural_clips)
-        return procedural_library(self.robot, cfg.procedural_clips)
+            library = MotionLibrary.load(cfg.motion_library)
+        elif self.robot.name in ("h1", "h1_2"):
+            library = _default_library(self.robot.name, cfg.procedural_clips)
+        else:
+            library = procedural_library(self.robot, cfg.procedural_clips)
+        if cfg.clips == "all":
+            return library
+        train, held_out = library.split(cfg.holdout_fraction)
+        return train if cfg.clips == "train" else held_out
 
     def _action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """[-1, 1] intersected with the joint range expressed in action units."""

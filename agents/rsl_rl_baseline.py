@@ -1,0 +1,121 @@
+"""The external single-agent baseline: rsl_rl's PPO (rsl-rl-lib, the trainer of unitree_rl_gym
+and legged_gym) on the Gymnasium view of the task, batched over the run's worlds.
+
+The Gymnasium view's contract (:mod:`jaeger_marl.envs.gym_single`): the observation is the
+15-step history window, the action one vector for the whole body in the robot's joint order.
+rsl_rl needs a vectorised env, so :class:`RslRlVecEnv` serves that contract for N worlds of one
+:class:`WbcTask` (the same task, rewards and randomisation as the MAPPO recipes) and gives the
+critic the same privileged ``state``. PPO hyperparameters are the run's (``cfg.ppo``, with a fixed
+learning rate as in the MAPPO runs), so a comparison at equal frames isolates the controller:
+one MLP for the whole body against JAEGER's two agents. Needs ``pip install rsl-rl-lib``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+
+from jaeger_marl.atomic import atomic_write
+from jaeger_marl.task import TaskConfig, WbcTask
+
+from .config import TrainConfig
+from .policy import SplitAction
+
+try:
+    from rsl_rl.env import VecEnv
+    from rsl_rl.runners import OnPolicyRunner
+except ImportError as exc:  # pragma: no cover - exercised only without the package
+    raise ImportError("the rsl_rl recipe needs rsl-rl-lib: pip install 'jaeger-marl[baselines]'") from exc
+
+
+class RslRlVecEnv(VecEnv):
+    """N worlds of the task as rsl_rl's ``VecEnv``: groups ``policy`` (the history window) and
+    ``critic`` (the privileged state); finished worlds restart inside ``step``."""
+
+    def __init__(self, cfg: TrainConfig):
+        self.task = WbcTask(cfg.run.robot, cfg.run.num_worlds,
+                            TaskConfig.from_kwargs(mode=cfg.run.mode, **cfg.task), seed=cfg.run.seed)
+        self.num_envs = self.task.num_worlds
+        self.num_actions = self.task.robot.num_dof
+        self.max_episode_length = self.task.max_steps
+        self.device = cfg.run.device
+        self.cfg = {"task": self.task.config.to_dict()}
+
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        return torch.as_tensor(self.task.steps)
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        self.task.steps[:] = value.cpu().numpy()
+
+    def get_observations(self) -> TensorDict:
+        t = self.task
+        return TensorDict({"policy": torch.tensor(t.lower_obs), "critic": torch.tensor(t.state)},
+                          batch_size=[self.num_envs], device=self.device)
+
+    def step(self, actions: torch.Tensor):
+        t = self.task
+        t.step(actions.detach().cpu().double().numpy())
+        rewards = torch.tensor(t.reward, dtype=torch.float32)
+        dones = torch.tensor(t.terminated | t.truncated)
+        extras = {"time_outs": torch.tensor(t.truncated),
+                  "log": {f"/reward/{k}": float(v.mean()) for k, v in t.reward_terms.items()}}
+        finished = np.flatnonzero(dones.numpy())
+        if finished.size:
+            t.reset(finished)
+        return self.get_observations(), rewards, dones, extras
+
+    def close(self) -> None:
+        self.task.close()
+
+
+def train_config(cfg: TrainConfig) -> dict:
+    """rsl_rl's runner configuration from ours: same PPO numbers, MLPs of the critic's widths."""
+    ppo, hidden = cfg.ppo, list(cfg.model.critic_hidden)
+    return {
+        "num_steps_per_env": ppo.frames_per_batch // cfg.run.num_worlds,
+        "save_interval": 10**9,  # the final model only
+        "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+        "algorithm": {"class_name": "PPO", "num_learning_epochs": ppo.num_epochs,
+                      "num_mini_batches": ppo.num_minibatches, "clip_param": ppo.clip_epsilon,
+                      "gamma": ppo.gamma, "lam": ppo.lmbda, "value_loss_coef": ppo.critic_coeff,
+                      "entropy_coef": ppo.entropy_coeff, "learning_rate": ppo.lr,
+                      "max_grad_norm": ppo.max_grad_norm, "schedule": "fixed"},
+        "actor": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu",
+                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": cfg.model.init_std}},
+        "critic": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu"},
+        "multi_gpu": None,
+    }
+
+
+def as_actor(policy: torch.nn.Module, robot) -> TensorDictSequential:
+    """rsl_rl's deterministic policy on the TorchRL env's keys, so ``evaluate`` runs it unchanged."""
+    whole = TensorDictModule(policy, in_keys=[("lower", "observation")], out_keys=[("whole", "action")])
+    split = TensorDictModule(SplitAction(robot.upper_idx, robot.lower_idx), in_keys=[("whole", "action")],
+                             out_keys=[("upper", "action"), ("lower", "action")])
+    return TensorDictSequential(whole, split)
+
+
+def train(cfg: TrainConfig, run_dir: Path) -> Path:
+    """Train for ``cfg.run.total_frames`` frames; writes ``run_dir/policy.pt`` (TorchScript)."""
+    torch.manual_seed(cfg.run.seed)
+    torch.set_num_threads(cfg.run.torch_threads)
+    env = RslRlVecEnv(cfg)
+    runner_cfg = train_config(cfg)
+    runner = OnPolicyRunner(env, runner_cfg, log_dir=str(run_dir / "rsl_rl"), device=cfg.run.device)
+    iterations = max(1, cfg.run.total_frames // (runner_cfg["num_steps_per_env"] * env.num_envs))
+    runner.learn(iterations)
+    env.close()
+    path = run_dir / "policy.pt"
+    with atomic_write(path) as f:
+        torch.jit.save(torch.jit.script(runner.alg.get_policy().as_jit().cpu()), f)
+    return path
+
+
+def load_actor(run_dir: Path, robot) -> TensorDictSequential:
+    return as_actor(torch.jit.load(str(run_dir / "policy.pt")), robot)

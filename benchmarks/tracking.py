@@ -1,0 +1,212 @@
+"""The paper's tracking benchmarks and ablations (Tables "root-based mode", "pose-based mode" and
+the two ablation tables): every recipe trained with the same frame budget, then evaluated by the
+paper's protocol on clips held out from training.
+
+Each cell of the grid (robot x mode x recipe x seed) is one ``jaeger-marl train`` run in
+``--runs-dir``; its evaluation (``jaeger-marl eval``'s numbers: deterministic actions, 32 robots,
+10 s episodes, root mode with random commands in the training ranges) is appended to
+``benchmarks/results/tracking/cells.json``. Cells already there are skipped and a killed cell's
+run is resumed, so a grid can be completed over several sittings; the tables, the plot and the
+marl-eval JSON are regenerated from every cell on record.
+
+    python benchmarks/tracking.py                                   # budget grid: H1, both modes
+    python benchmarks/tracking.py --robots h1 h1_2 --seeds 0 1 2 3 4 --budget paper   # the full grid
+    python benchmarks/tracking.py --report                          # only rebuild tables and plots
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from jaeger_marl.agents.evaluate import POSE_METRICS, ROOT_METRICS  # noqa: E402
+
+OUT = Path(__file__).with_name("results") / "tracking"
+RECIPES = ("jaeger", "jaeger-no-init", "jaeger-single", "rsl_rl")
+# Preset and per-cell frame budget; the paper trains far longer on 4096 GPU worlds.
+BUDGETS = {"budget": ("cpu", 100_000), "paper": ("paper", 2_000_000_000)}
+LOWER_IS_BETTER = {"survival": False}
+
+
+def cell_key(robot: str, mode: str, recipe: str, seed: int, budget: str) -> str:
+    return f"{robot}/{mode}/{recipe}/s{seed}/{budget}"
+
+
+def load_cells() -> dict:
+    path = OUT / "cells.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def save_cells(cells: dict) -> None:
+    """Atomically: a killed benchmark never leaves a half-written record."""
+    OUT.mkdir(parents=True, exist_ok=True)
+    tmp = OUT / "cells.json.tmp"
+    tmp.write_text(json.dumps(cells, indent=1, sort_keys=True))
+    os.replace(tmp, OUT / "cells.json")
+
+
+def run_cell(robot: str, mode: str, recipe: str, seed: int, budget: str, runs_dir: Path,
+             episodes: int, seconds: float) -> dict:
+    preset, frames = BUDGETS[budget]
+    run_dir = runs_dir / f"{robot}-{mode}-{recipe}-s{seed}-{budget}"
+    if recipe == "rsl_rl" and run_dir.exists() and not (run_dir / "eval.json").exists():
+        print(f"{run_dir}: an unfinished rsl_rl run (it keeps no checkpoint) is started again")
+        shutil.rmtree(run_dir)
+    if (run_dir / "checkpoints" / "last.pt").exists() and not (run_dir / "eval.json").exists():
+        command = ["jaeger-marl", "train", "--resume", str(run_dir)]
+    else:
+        command = ["jaeger-marl", "train", "--robot", robot, "--mode", mode, "--recipe", recipe,
+                   "--preset", preset, "--run-dir", str(run_dir),
+                   "--set", f"run.total_frames={frames}", "--set", f"run.seed={seed}",
+                   "--set", f"run.eval_episodes={episodes}", "--set", f"run.eval_seconds={seconds:g}"]
+    if not (run_dir / "eval.json").exists():
+        print(f"\n=== {cell_key(robot, mode, recipe, seed, budget)}: {' '.join(command)}", flush=True)
+        # The CLI of this interpreter's install, whether or not its scripts are on PATH.
+        subprocess.run([sys.executable, "-m", "jaeger_marl.cli", *command[1:]], check=True)
+    rows = json.loads((run_dir / "eval.json").read_text())
+    return {"robot": robot, "mode": mode, "recipe": recipe, "seed": seed, "budget": budget,
+            "frames": frames, "preset": preset, "metrics": rows["trained"],
+            "zero_action": rows["zero-action"], "date": str(datetime.date.today()),
+            "command": " ".join(command)}
+
+
+# ------------------------------------------------------------------------------------ report
+def metric_names(mode: str) -> tuple[str, ...]:
+    return (*(ROOT_METRICS if mode == "root" else POSE_METRICS), "survival")
+
+
+def grouped(cells: dict, budget: str) -> dict:
+    """(robot, mode) -> recipe -> list of metric dicts, plus a zero-action row per (robot, mode)."""
+    out: dict = {}
+    zero: dict = {}
+    for cell in cells.values():
+        if cell["budget"] != budget:
+            continue
+        table = out.setdefault((cell["robot"], cell["mode"]), {})
+        table.setdefault(cell["recipe"], []).append(cell["metrics"])
+        # Evaluation worlds depend on the seed only, so every recipe's zero-action row is the same.
+        zero.setdefault((cell["robot"], cell["mode"]), {})[cell["seed"]] = cell["zero_action"]
+    for key, by_seed in zero.items():
+        out[key]["zero-action"] = list(by_seed.values())
+    return out
+
+
+def markdown(cells: dict, budget: str) -> str:
+    preset, frames = BUDGETS[budget]
+    lines = [f"# Tracking benchmark ({budget} budget)", "",
+             f"Every recipe: preset `{preset}`, {frames:,} training frames per run (equal budgets), "
+             "evaluated on clips held out from training: deterministic actions, 32 robots x 10 s per "
+             "seed, errors averaged over the frames a robot is up. Mean ± std over seeds; lower is "
+             "better except survival. `zero-action` = the same robots with zero actions (the "
+             "default-pose PD servo), for scale.", "",
+             "Reproduce: `python benchmarks/tracking.py` (the commands of every cell are in "
+             "`cells.json`).", ""]
+    for (robot, mode), table in sorted(grouped(cells, budget).items()):
+        names = metric_names(mode)
+        seeds = max(len(v) for k, v in table.items() if k != "zero-action")
+        lines += [f"## {robot}, {mode} mode ({seeds} seeds)", "",
+                  "| recipe | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+        order = [r for r in (*RECIPES, "zero-action") if r in table]
+        for recipe in order:
+            runs = table[recipe]
+            cols = []
+            for name in names:
+                values = np.array([r[name] for r in runs], dtype=float)
+                cols.append(f"{np.nanmean(values):.3f} ± {np.nanstd(values):.3f}")
+            lines.append(f"| {recipe} (n={len(runs)}) | " + " | ".join(cols) + " |")
+        lines.append("")
+    lines += ["![tracking](tracking.png)", ""]
+    return "\n".join(lines)
+
+
+def plot(cells: dict, budget: str, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tables = sorted(grouped(cells, budget).items())
+    width = max(len(metric_names(mode)) for (_, mode), _ in tables) if tables else 1
+    fig, axes = plt.subplots(len(tables), width, figsize=(2.3 * width, 2.6 * len(tables)), squeeze=False)
+    for row, ((robot, mode), table) in enumerate(tables):
+        recipes = [r for r in (*RECIPES, "zero-action") if r in table]
+        for col in range(width):
+            ax = axes[row, col]
+            names = metric_names(mode)
+            if col >= len(names):
+                ax.axis("off")
+                continue
+            values = [[r[names[col]] for r in table[recipe]] for recipe in recipes]
+            ax.bar(range(len(recipes)), [np.nanmean(v) for v in values],
+                   yerr=[np.nanstd(v) for v in values], color=[f"C{i}" for i in range(len(recipes))],
+                   capsize=3)
+            ax.set_xticks(range(len(recipes)), recipes, rotation=60, ha="right", fontsize=7)
+            ax.set_title(f"{robot} {mode}: {names[col]}", fontsize=8)
+            ax.tick_params(axis="y", labelsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def marl_eval_json(cells: dict, budget: str) -> dict:
+    """BenchMARL's marl-eval schema: env -> task -> algorithm -> seed -> step / absolute metrics.
+    Errors are reported as given (lower is better); ``survival`` as well."""
+    out: dict = {}
+    for cell in cells.values():
+        if cell["budget"] != budget:
+            continue
+        task = out.setdefault(f"jaeger_marl_{cell['robot']}", {}).setdefault(cell["mode"], {})
+        metrics = {k: [float(v)] for k, v in cell["metrics"].items()}
+        task.setdefault(cell["recipe"], {})[f"seed_{cell['seed']}"] = {
+            "absolute_metrics": metrics, "step_0": {"step_count": cell["frames"], **metrics}}
+    return out
+
+
+def report(cells: dict, budget: str) -> None:
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "README.md").write_text(markdown(cells, budget))
+    (OUT / "marl_eval.json").write_text(json.dumps(marl_eval_json(cells, budget), indent=1))
+    plot(cells, budget, OUT / "tracking.png")
+    print((OUT / "README.md").read_text())
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--robots", nargs="+", default=["h1"], choices=("h1", "h1_2"))
+    parser.add_argument("--modes", nargs="+", default=["root", "pose"], choices=("root", "pose"))
+    parser.add_argument("--recipes", nargs="+", default=list(RECIPES), choices=RECIPES)
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--budget", default="budget", choices=sorted(BUDGETS))
+    parser.add_argument("--runs-dir", default="runs/tracking")
+    parser.add_argument("--episodes", type=int, default=32)
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--report", action="store_true", help="only rebuild the tables and the plot")
+    args = parser.parse_args()
+    cells = load_cells()
+    if not args.report:
+        grid = [(r, m, rec, s) for r in args.robots for m in args.modes for s in args.seeds for rec in args.recipes]
+        todo = [c for c in grid if cell_key(*c, args.budget) not in cells]
+        print(f"{len(grid)} cells, {len(grid) - len(todo)} on record, {len(todo)} to run", flush=True)
+        for i, cell in enumerate(todo, 1):
+            print(f"[{i}/{len(todo)}]", flush=True)
+            cells[cell_key(*cell, args.budget)] = run_cell(*cell, args.budget, Path(args.runs_dir),
+                                                           args.episodes, args.seconds)
+            save_cells(cells)
+            report(cells, args.budget)
+    report(cells, args.budget)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
