@@ -22,14 +22,8 @@ from jaeger_marl.agents.mappo import GroupPPOLoss, make_gae, shared_reward
 from jaeger_marl.agents.networks import GatedTransformerXL, LowerActor, MLPActor
 from jaeger_marl.agents.policy import MEMORY, MEMORY_VALID, build_policy
 from jaeger_marl.agents.trainer import MappoRun, make_env
+from train_fixtures import TINY, tiny_config
 
-TINY = ["model.embed_dim=16", "model.num_heads=2", "model.hidden_size=16",
-        "model.upper_hidden=[32, 16]", "model.critic_hidden=[32, 16]",
-        "run.num_worlds=4", "ppo.frames_per_batch=64", "run.eval_episodes=2", "run.eval_seconds=0.5"]
-
-
-def tiny_config(*extra: str):
-    return load_config("quick", [*TINY, *extra])
 
 
 # ------------------------------------------------------------------------------- networks

@@ -14,14 +14,12 @@ from jaeger_marl.agents.config import available_recipes, load_config
 from jaeger_marl.agents.curriculum import BaseKL, UpperImitation, check_stages, gaussian_kl
 from jaeger_marl.agents.policy import build_policy
 from jaeger_marl.agents.trainer import MappoRun, make_env
+from train_fixtures import TINY, tiny_config
 
-TINY = ["model.embed_dim=16", "model.num_heads=2", "model.hidden_size=16",
-        "model.upper_hidden=[32, 16]", "model.critic_hidden=[32, 16]",
-        "run.num_worlds=4", "ppo.frames_per_batch=64", "run.eval_episodes=2", "run.eval_seconds=0.5"]
 
 
 def tiny(recipe: str, *extra: str):
-    return load_config("quick", [*TINY, *extra], recipe=recipe)
+    return tiny_config(*extra, recipe=recipe)
 
 
 def metric_rows(run_dir, name: str) -> list[tuple[int, float]]:
@@ -79,7 +77,7 @@ def test_imitation_target_is_the_reference_in_action_units():
 
 
 def test_base_stage_trains_only_the_lower_body_with_the_upper_body_held(tmp_path):
-    cfg = tiny("jaeger", "run.total_frames=256", "curriculum.base_fraction=1.0")
+    cfg = tiny("jaeger", "run.total_frames=256", "curriculum.base_fraction=1.0", "curriculum.init_fraction=0")
     run = MappoRun(cfg, tmp_path / "run", progress_bar=False)
     task = run.env.base_env.task
     assert task.config.hold_upper_default
