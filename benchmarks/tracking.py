@@ -10,6 +10,7 @@ run is resumed, so a grid can be completed over several sittings; the tables, th
 marl-eval JSON are regenerated from every cell on record.
 
     python benchmarks/tracking.py                                   # budget grid: H1, both modes
+    python benchmarks/tracking.py --budget long --seeds 0 1         # 5x the frames, 2 seeds
     python benchmarks/tracking.py --robots h1 h1_2 --seeds 0 1 2 3 4 --budget paper   # the full grid
     python benchmarks/tracking.py --report                          # only rebuild tables and plots
 """
@@ -34,8 +35,7 @@ from jaeger_marl.agents.evaluate import POSE_METRICS, ROOT_METRICS  # noqa: E402
 OUT = Path(__file__).with_name("results") / "tracking"
 RECIPES = ("jaeger", "jaeger-no-init", "jaeger-single", "rsl_rl")
 # Preset and per-cell frame budget; the paper trains far longer on 4096 GPU worlds.
-BUDGETS = {"budget": ("cpu", 100_000), "paper": ("paper", 2_000_000_000)}
-LOWER_IS_BETTER = {"survival": False}
+BUDGETS = {"budget": ("cpu", 100_000), "long": ("cpu", 500_000), "paper": ("paper", 2_000_000_000)}
 
 
 def cell_key(robot: str, mode: str, recipe: str, seed: int, budget: str) -> str:
@@ -82,7 +82,7 @@ def run_cell(robot: str, mode: str, recipe: str, seed: int, budget: str, runs_di
 
 # ------------------------------------------------------------------------------------ report
 def metric_names(mode: str) -> tuple[str, ...]:
-    return (*(ROOT_METRICS if mode == "root" else POSE_METRICS), "survival")
+    return (*(ROOT_METRICS if mode == "root" else POSE_METRICS), "survival", "mean_survival_s")
 
 
 def grouped(cells: dict, budget: str) -> dict:
@@ -103,18 +103,19 @@ def grouped(cells: dict, budget: str) -> dict:
 
 def markdown(cells: dict, budget: str) -> str:
     preset, frames = BUDGETS[budget]
-    lines = [f"# Tracking benchmark ({budget} budget)", "",
+    lines = [f"## Budget `{budget}`", "",
              f"Every recipe: preset `{preset}`, {frames:,} training frames per run (equal budgets), "
              "evaluated on clips held out from training: deterministic actions, 32 robots x 10 s per "
              "seed, errors averaged over the frames a robot is up. Mean ± std over seeds; lower is "
-             "better except survival. `zero-action` = the same robots with zero actions (the "
+             "better except survival (the fraction of robots up after 10 s) and mean_survival_s (s). `zero-action` = the same robots with zero actions (the "
              "default-pose PD servo), for scale.", "",
-             "Reproduce: `python benchmarks/tracking.py` (the commands of every cell are in "
+             f"Reproduce: `python benchmarks/tracking.py --budget {budget}` (add `--robots`, "
+             "`--modes`, `--recipes`, `--seeds` to choose cells; the command of every cell is in "
              "`cells.json`).", ""]
     for (robot, mode), table in sorted(grouped(cells, budget).items()):
         names = metric_names(mode)
         seeds = max(len(v) for k, v in table.items() if k != "zero-action")
-        lines += [f"## {robot}, {mode} mode ({seeds} seeds)", "",
+        lines += [f"### {robot}, {mode} mode ({seeds} seeds)", "",
                   "| recipe | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
         order = [r for r in (*RECIPES, "zero-action") if r in table]
         for recipe in order:
@@ -125,7 +126,7 @@ def markdown(cells: dict, budget: str) -> str:
                 cols.append(f"{np.nanmean(values):.3f} ± {np.nanstd(values):.3f}")
             lines.append(f"| {recipe} (n={len(runs)}) | " + " | ".join(cols) + " |")
         lines.append("")
-    lines += ["![tracking](tracking.png)", ""]
+    lines += [f"![tracking, budget {budget}](tracking-{budget}.png)", ""]
     return "\n".join(lines)
 
 
@@ -173,11 +174,18 @@ def marl_eval_json(cells: dict, budget: str) -> dict:
     return out
 
 
-def report(cells: dict, budget: str) -> None:
+def report(cells: dict) -> None:
+    """README.md with every budget on record; per budget a plot and a marl-eval JSON."""
     OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "README.md").write_text(markdown(cells, budget))
-    (OUT / "marl_eval.json").write_text(json.dumps(marl_eval_json(cells, budget), indent=1))
-    plot(cells, budget, OUT / "tracking.png")
+    budgets = [b for b in BUDGETS if any(c["budget"] == b for c in cells.values())]
+    sections = ["# Tracking benchmark and ablations", "",
+                "The paper's root-mode and pose-mode tables and its two ablation tables, measured on this "
+                "machine at the budgets below (rows = recipes). See docs/training.md for the recipes.", ""]
+    for budget in budgets:
+        sections.append(markdown(cells, budget))
+        (OUT / f"marl_eval-{budget}.json").write_text(json.dumps(marl_eval_json(cells, budget), indent=1))
+        plot(cells, budget, OUT / f"tracking-{budget}.png")
+    (OUT / "README.md").write_text("\n".join(sections))
     print((OUT / "README.md").read_text())
 
 
@@ -203,8 +211,8 @@ def main() -> int:
             cells[cell_key(*cell, args.budget)] = run_cell(*cell, args.budget, Path(args.runs_dir),
                                                            args.episodes, args.seconds)
             save_cells(cells)
-            report(cells, args.budget)
-    report(cells, args.budget)
+            report(cells)
+    report(cells)
     return 0
 
 

@@ -1,0 +1,59 @@
+"""Distillation (paper section 3.3): one student network for both modes, next to its teachers.
+
+Takes a root-mode and a pose-mode teacher (by default the ``jaeger`` seed-0 runs of the tracking
+grid, ``benchmarks/tracking.py``), runs ``jaeger-marl distill``, and writes
+``benchmarks/results/distillation.md`` with the student's and the teachers' metrics in both
+modes (the same 32 robots x 10 s held-out evaluation as the tracking tables) and the command.
+
+    python benchmarks/distillation.py [--root CKPT --pose CKPT] [--frames 100000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from jaeger_marl.agents.evaluate import markdown_table  # noqa: E402
+
+OUT = Path(__file__).with_name("results") / "distillation.md"
+GRID = "runs/tracking/h1-{mode}-jaeger-s0-budget/checkpoints/last.pt"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--root", default=GRID.format(mode="root"))
+    parser.add_argument("--pose", default=GRID.format(mode="pose"))
+    parser.add_argument("--frames", type=int, default=100_000)
+    parser.add_argument("--run-dir", default="runs/distilled-h1")
+    args = parser.parse_args()
+    for mode in ("root", "pose"):
+        if not Path(getattr(args, mode)).is_file():
+            parser.error(f"--{mode}: no checkpoint at {getattr(args, mode)} (run benchmarks/tracking.py "
+                         "first, or pass a checkpoint)")
+    command = ["jaeger-marl", "distill", "--root", args.root, "--pose", args.pose,
+               "--frames", str(args.frames), "--run-dir", args.run_dir]
+    eval_json = Path(args.run_dir) / "eval.json"
+    if not eval_json.exists():
+        subprocess.run([sys.executable, "-m", "jaeger_marl.cli", *command[1:]], check=True)
+    tables = json.loads(eval_json.read_text())
+    lines = ["# Distillation: one network for root and pose mode", "",
+             f"Command: `{' '.join(command)}`  ",
+             f"Summary: `python {' '.join(sys.argv)}`  ",
+             f"Date: {datetime.date.today()}; {args.frames:,} distillation frames (half per mode), "
+             "DAgger (the student acts, the matching teacher labels); evaluation on held-out clips, "
+             "32 robots x 10 s, deterministic actions.", ""]
+    for mode, rows in tables.items():
+        lines += [f"## {mode} mode", "", markdown_table(rows), ""]
+    OUT.write_text("\n".join(lines))
+    print(OUT.read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
