@@ -12,13 +12,22 @@ from .config import available_presets, available_recipes
 
 
 def load_policy(checkpoint_path: str | Path):
-    """(config, actor) from a checkpoint; the actor maps an env tensordict to both groups' actions."""
+    """(config, actor) from a checkpoint, or from an rsl_rl baseline run's ``policy.pt``; the
+    actor maps an env tensordict to both groups' actions."""
     from . import checkpoint as ckpt
     from .config import TrainConfig
     from .policy import build_policy
     from .trainer import make_env
 
-    state = ckpt.load(checkpoint_path)
+    path = Path(checkpoint_path)
+    if path.name == "policy.pt" and (path.parent / "config.json").is_file():
+        from jaeger_marl.robots import get_robot
+
+        from . import rsl_rl_baseline
+
+        cfg = TrainConfig.from_dict(json.loads((path.parent / "config.json").read_text()))
+        return cfg, rsl_rl_baseline.load_actor(path.parent, get_robot(cfg.run.robot))
+    state = ckpt.load(path)
     cfg = TrainConfig.from_dict(state["config"])
     env = make_env(cfg, num_worlds=1)
     policy = build_policy(env, cfg.model)
@@ -73,9 +82,7 @@ def _train_rsl_rl(cfg, run_dir: Path | None, resume: bool):
     print(f"training {cfg.run.robot} in {cfg.run.mode} mode with rsl_rl's PPO (single MLP), preset "
           f"{cfg.preset!r}, {cfg.run.total_frames:,} frames on {cfg.run.num_worlds} worlds -> {run_dir}", flush=True)
     policy = rsl_rl_baseline.train(cfg, run_dir)
-    from jaeger_marl.robots import get_robot
-
-    return run_dir, rsl_rl_baseline.load_actor(run_dir, get_robot(cfg.run.robot)), {"policy": policy}
+    return run_dir, load_policy(policy)[1], {"policy": policy}
 
 
 def _train(args: argparse.Namespace) -> int:

@@ -203,6 +203,8 @@ def test_rsl_rl_recipe_trains_and_evaluates_through_the_cli(tmp_path, capsys):
     rows = json.loads((run_dir / "eval.json").read_text())
     assert set(rows) == {"trained", "zero-action"} and 0.0 <= rows["trained"]["survival"] <= 1.0
     assert (run_dir / "policy.pt").is_file()
+    assert main(["eval", str(run_dir / "policy.pt"), "--episodes", "2", "--seconds", "0.2"]) == 0
+    assert "| trained |" in capsys.readouterr().out
     assert main(args) == 2  # never overwrites a finished run
     assert "already holds" in capsys.readouterr().err
 
