@@ -97,7 +97,9 @@ class MinibatchIterator(TrainerHookBase):
         self._chunks: list[TensorDictBase] = []
 
     def shuffle(self, batch: TensorDictBase) -> TensorDictBase:
-        flat = batch.reshape(-1)
+        # The losses read only the root entries once GAE has run: leaving "next" (the successor
+        # observations and transformer memories) out halves what every shuffle copies.
+        flat = batch.exclude("next").reshape(-1)
         order = torch.randperm(flat.numel(), generator=self.generator)
         self._chunks = list(flat[order].chunk(self.num_minibatches))
         return batch

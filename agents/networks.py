@@ -63,12 +63,13 @@ class GTrXLBlock(nn.Module):
     def forward(self, x: torch.Tensor, keys: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """x [B, D] the new token; keys [B, K, D] memory + token (+ positions); valid [B, K]."""
         b, k, d = keys.shape
-        q = self.query(self.norm_attn(x)).view(b, self.heads, 1, self.head_dim)
+        # One query per sample: broadcast products beat batched 1-row matmuls on CPU.
+        q = self.query(self.norm_attn(x)).view(b, 1, self.heads, self.head_dim)
         kv = self.key_value(self.norm_attn(keys)).view(b, k, 2, self.heads, self.head_dim)
-        key, value = kv.unbind(dim=2)
-        scores = (q @ key.permute(0, 2, 3, 1)) / math.sqrt(self.head_dim)  # [B, H, 1, K]
-        scores = scores.masked_fill(~valid[:, None, None, :], float("-inf"))
-        attended = (scores.softmax(-1) @ value.transpose(1, 2)).reshape(b, d)
+        key, value = kv[:, :, 0], kv[:, :, 1]  # [B, K, H, hd]
+        scores = (key * q).sum(-1) / math.sqrt(self.head_dim)  # [B, K, H]
+        scores = scores.masked_fill(~valid[:, :, None], float("-inf"))
+        attended = (scores.softmax(dim=1)[..., None] * value).sum(1).reshape(b, d)
         x = self.gate_attn(x, self.out(attended))
         return self.gate_ff(x, self.ff(self.norm_ff(x)))
 
