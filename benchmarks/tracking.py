@@ -10,7 +10,7 @@ run is resumed, so a grid can be completed over several sittings; the tables, th
 marl-eval JSON are regenerated from every cell on record.
 
     python benchmarks/tracking.py                                   # budget grid: H1, both modes
-    python benchmarks/tracking.py --budget long --seeds 0 1         # 5x the frames, 2 seeds
+    python benchmarks/tracking.py --budget long                     # 4x the frames
     python benchmarks/tracking.py --robots h1 h1_2 --seeds 0 1 2 3 4 --budget paper   # the full grid
     python benchmarks/tracking.py --report                          # only rebuild tables and plots
 """
@@ -35,7 +35,7 @@ from jaeger_marl.agents.evaluate import POSE_METRICS, ROOT_METRICS  # noqa: E402
 OUT = Path(__file__).with_name("results") / "tracking"
 RECIPES = ("jaeger", "jaeger-no-init", "jaeger-single", "rsl_rl")
 # Preset and per-cell frame budget; the paper trains far longer on 4096 GPU worlds.
-BUDGETS = {"budget": ("cpu", 100_000), "long": ("cpu", 500_000), "paper": ("paper", 2_000_000_000)}
+BUDGETS = {"budget": ("cpu", 100_000), "long": ("cpu", 400_000), "paper": ("paper", 2_000_000_000)}
 
 
 def cell_key(robot: str, mode: str, recipe: str, seed: int, budget: str) -> str:
@@ -203,7 +203,8 @@ def main() -> int:
     args = parser.parse_args()
     cells = load_cells()
     if not args.report:
-        grid = [(r, m, rec, s) for r in args.robots for m in args.modes for s in args.seeds for rec in args.recipes]
+        # Seed by seed, so a grid cut short still has every recipe at the same number of seeds.
+        grid = [(r, m, rec, s) for s in args.seeds for r in args.robots for m in args.modes for rec in args.recipes]
         todo = [c for c in grid if cell_key(*c, args.budget) not in cells]
         print(f"{len(grid)} cells, {len(grid) - len(todo)} on record, {len(todo)} to run", flush=True)
         for i, cell in enumerate(todo, 1):
