@@ -85,6 +85,11 @@ def metric_names(mode: str) -> tuple[str, ...]:
     return (*(ROOT_METRICS if mode == "root" else POSE_METRICS), "survival", "mean_survival_s")
 
 
+def table_order(item) -> tuple:
+    (robot, mode), _ = item
+    return robot, ("root", "pose").index(mode)  # the paper's order: root-based mode first
+
+
 def grouped(cells: dict, budget: str) -> dict:
     """(robot, mode) -> recipe -> list of metric dicts, plus a zero-action row per (robot, mode)."""
     out: dict = {}
@@ -112,7 +117,7 @@ def markdown(cells: dict, budget: str) -> str:
              f"Reproduce: `python benchmarks/tracking.py --budget {budget}` (add `--robots`, "
              "`--modes`, `--recipes`, `--seeds` to choose cells; the command of every cell is in "
              "`cells.json`).", ""]
-    for (robot, mode), table in sorted(grouped(cells, budget).items()):
+    for (robot, mode), table in sorted(grouped(cells, budget).items(), key=table_order):
         names = metric_names(mode)
         seeds = max(len(v) for k, v in table.items() if k != "zero-action")
         lines += [f"### {robot}, {mode} mode ({seeds} seeds)", "",
@@ -136,7 +141,7 @@ def plot(cells: dict, budget: str, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tables = sorted(grouped(cells, budget).items())
+    tables = sorted(grouped(cells, budget).items(), key=table_order)
     width = max(len(metric_names(mode)) for (_, mode), _ in tables) if tables else 1
     fig, axes = plt.subplots(len(tables), width, figsize=(2.3 * width, 2.6 * len(tables)), squeeze=False)
     for row, ((robot, mode), table) in enumerate(tables):
