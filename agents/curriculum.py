@@ -149,7 +149,7 @@ class Curriculum(TrainerHookBase):
         stage = self.stage
         amplitude = self.cfg.init_amplitude if stage == "init" else self.full_amplitude
         self.task.set_curriculum(amplitude_scale=amplitude, hold_upper_default=stage == "base")
-        transformer = "whole" if self.policy.architecture == "single" else "lower"
+        transformer = self.policy.transformer
         if stage == "base":
             self.stepper.ppo_actors = {transformer}
             self.stepper.aux = {}

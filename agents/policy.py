@@ -103,6 +103,11 @@ class ActorCritic:
     def modules(self) -> dict[str, torch.nn.Module]:
         return {**self.actors, "critic": self.critic}
 
+    @property
+    def transformer(self) -> str:
+        """The name of the transformer actor: the lower body's, or the whole body's."""
+        return "whole" if self.architecture == "single" else "lower"
+
     def gaussian(self, td: TensorDictBase, group: str, prefix: str = "") -> tuple[torch.Tensor, torch.Tensor]:
         """(loc, scale) of ``group``'s actions: recomputed by the live actor on ``td`` (with
         gradients), or, with ``prefix``, the ones a companion stored in ``td`` during collection."""

@@ -114,8 +114,7 @@ class MappoRun:
         with_base = needs_base_companion(cfg.curriculum)
         self.env = make_env(cfg, companions={BASE: cfg.model} if with_base else None)
         self.policy: ActorCritic = build_policy(self.env, cfg.model)
-        transformer = "whole" if cfg.model.architecture == "single" else "lower"
-        self.companions = {BASE: self.policy.frozen_copy(BASE, (transformer,))} if with_base else {}
+        self.companions = {BASE: self.policy.frozen_copy(BASE, (self.policy.transformer,))} if with_base else {}
         for module in (*self.policy.modules().values(), *self.companions.values()):
             module.to(cfg.run.device)
         self.collector = Collector(self.env, TensorDictSequential(self.policy.acting, *self.companions.values()),
