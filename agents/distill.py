@@ -105,12 +105,18 @@ class DistillRun:
         torch.set_num_threads(self.cfg.run.torch_threads)
 
         collectors, self.envs, self.teachers = [], {}, {}
-        half = self.cfg.ppo.frames_per_batch // 2
+        half, worlds = self.cfg.ppo.frames_per_batch // 2, self.cfg.run.num_worlds // 2
+        if worlds < 1 or half % worlds:
+            raise ValueError(f"distillation splits run.num_worlds ({self.cfg.run.num_worlds}) and "
+                             f"ppo.frames_per_batch ({self.cfg.ppo.frames_per_batch}) between the two "
+                             "modes: half the batch must be a multiple of half the worlds")
         self.student = None
         for mode, (teacher_cfg, modules) in loaded.items():
-            mode_cfg = TrainConfig.from_dict(self.cfg.to_dict())
-            mode_cfg.run.mode = mode
-            env = make_env(mode_cfg, num_worlds=self.cfg.run.num_worlds // 2,
+            # Each mode's env is the one its teacher was trained in (task settings included),
+            # with the student's memory beside the teacher's.
+            mode_cfg = TrainConfig.from_dict(teacher_cfg.to_dict())
+            mode_cfg.model = self.cfg.model
+            env = make_env(mode_cfg, num_worlds=worlds, seed=self.cfg.run.seed,
                            companions={TEACHER: teacher_cfg.model})
             if self.student is None:
                 self.student = build_policy(env, self.cfg.model)
