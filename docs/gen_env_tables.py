@@ -367,6 +367,8 @@ CONFIG_TEXT = {
     "hold_upper_default": "upper reference = default pose and `upper` actions forced to 0",
     "motion_library": "path of a `MotionLibrary` .npz; `None` = procedural clips",
     "procedural_clips": "number of procedural clips when `motion_library` is `None`",
+    "clips": "which clips the task draws: `\"all\"`, or the seeded split `\"train\"` / held-out `\"eval\"` (the evaluation set; training presets use `\"train\"`)",
+    "holdout_fraction": "fraction of the clips held out as the `\"eval\"` set",
     "ang_vel_scale": "observation scale of angular velocity and the yaw-rate command",
     "dof_pos_scale": "observation scale of q − q_default",
     "dof_vel_scale": "observation scale of q̇",
