@@ -18,6 +18,7 @@ import datetime
 import os
 import platform
 import shutil
+import statistics
 import subprocess
 import sys
 import time
@@ -120,17 +121,22 @@ def main() -> int:
     for preset in args.presets.split(","):
         cfg = load_config(preset, [f"run.num_worlds={args.worlds}",
                                    f"ppo.frames_per_batch={args.worlds * 48}"])
-        print(f"[{preset}] env-only rate ...", flush=True)
-        env_rate = env_only_rate(cfg, steps=300)
-        print(f"[{preset}] training rate over {args.batches} batches ...", flush=True)
+        # The env-only baseline moves by tens of percent between measurements on a shared VM, so it
+        # is taken three times around the training measurement and the median is the baseline.
+        print(f"[{preset}] env-only rate, training rate over {args.batches} batches ...", flush=True)
+        env_rates = [env_only_rate(cfg, steps=300)]
         train_rate = training_rate(cfg, args.batches, Path(args.tmp))
+        env_rates.append(env_only_rate(cfg, steps=300))
         print(f"[{preset}] inference latency ...", flush=True)
         latency = inference_latency(cfg)
         collect = {k: collection_rate(cfg, k) for k in (1, 2)}
-        rows.append((preset, cfg.model.embed_dim, env_rate, train_rate, train_rate / env_rate, latency,
+        env_rates.append(env_only_rate(cfg, steps=300))
+        env_rate = statistics.median(env_rates)
+        rows.append((preset, cfg.model.embed_dim, env_rates, train_rate, train_rate / env_rate, latency,
                      collect))
-        print(f"[{preset}] env {env_rate:,.0f} f/s, train {train_rate:,.0f} f/s "
-              f"(ratio {train_rate / env_rate:.2f}), latency {latency * 1e3:.3f} ms", flush=True)
+        print(f"[{preset}] env {env_rate:,.0f} f/s (of {', '.join(f'{r:,.0f}' for r in env_rates)}), "
+              f"train {train_rate:,.0f} f/s (ratio {train_rate / env_rate:.2f}), "
+              f"latency {latency * 1e3:.3f} ms", flush=True)
     lines = [
         "# Training throughput and policy latency",
         "",
@@ -140,12 +146,15 @@ def main() -> int:
         f"H1, root mode, N = {args.worlds} worlds, frames per batch = 48 x N; the training rate includes "
         "collection, GAE and the PPO update (2 epochs x 4 minibatches).",
         "",
-        "| preset | GTrXL width | env-only frames/s | training frames/s | ratio (target >= 0.4) | "
+        "| preset | GTrXL width | env-only frames/s (median of 3: before, after training, last) | "
+        "training frames/s | ratio (target >= 0.4) | "
         "policy step, batch 1, 1 thread (target <= 1 ms) | collection frames/s, torch 1 / 2 threads |",
         "|---|---|---|---|---|---|---|",
     ]
-    for preset, width, env_rate, train_rate, ratio, latency, collect in rows:
-        lines.append(f"| {preset} | {width} | {env_rate:,.0f} | {train_rate:,.0f} | {ratio:.2f} | "
+    for preset, width, env_rates, train_rate, ratio, latency, collect in rows:
+        spread = " / ".join(f"{r:,.0f}" for r in env_rates)
+        lines.append(f"| {preset} | {width} | {statistics.median(env_rates):,.0f} ({spread}) | "
+                     f"{train_rate:,.0f} | {ratio:.2f} | "
                      f"{latency * 1e3:.3f} ms | {collect[1]:,.0f} / {collect[2]:,.0f} |")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(lines) + "\n")
