@@ -26,7 +26,7 @@ def load_policy(checkpoint_path: str | Path):
         from . import rsl_rl_baseline
 
         cfg = TrainConfig.from_dict(json.loads((path.parent / "config.json").read_text()))
-        return cfg, rsl_rl_baseline.load_actor(path.parent, get_robot(cfg.run.robot))
+        return cfg, rsl_rl_baseline.load_actor(path.parent, get_robot(cfg.run.robot), cfg.run.device)
     state = ckpt.load(path)
     cfg = TrainConfig.from_dict(state["config"])
     env = make_env(cfg, num_worlds=1)

@@ -44,6 +44,15 @@ def check_stages(stages: tuple[str, ...]) -> None:
         raise ValueError("curriculum stage 'init' regularises towards the base policy: it needs 'base' first")
 
 
+def check_curriculum(cfg: CurriculumConfig) -> None:
+    """Raise, naming the setting, if a curriculum config cannot run."""
+    check_stages(tuple(cfg.stages))
+    if not (0 <= cfg.base_fraction <= 1 and 0 <= cfg.init_fraction <= 1
+            and cfg.base_fraction + cfg.init_fraction <= 1):
+        raise ValueError("curriculum.base_fraction and init_fraction must be in [0, 1] and sum to "
+                         f"at most 1, got {cfg.base_fraction} and {cfg.init_fraction}")
+
+
 def needs_base_companion(cfg: CurriculumConfig) -> bool:
     return "init" in cfg.stages
 
@@ -64,8 +73,10 @@ class UpperImitation:
 
     def target(self, td: TensorDictBase) -> torch.Tensor:
         newest = td.get(("upper", "observation"))[..., -self.obs_dim:]
-        reference = newest[..., self.ref][..., self.up]
-        return torch.clamp((reference - self.default) / self.scale, self.low, self.high)
+        device = newest.device
+        reference = newest[..., self.ref][..., self.up.to(device)]
+        return torch.clamp((reference - self.default.to(device)) / self.scale, self.low.to(device),
+                           self.high.to(device))
 
     def __call__(self, td: TensorDictBase) -> torch.Tensor:
         loc, _ = self.policy.gaussian(td, "upper")
@@ -124,11 +135,7 @@ class Curriculum(TrainerHookBase):
 
     def __init__(self, cfg: CurriculumConfig, policy: ActorCritic, task, stepper: StageStepper,
                  companions: dict, total_frames: int, full_amplitude: float):
-        check_stages(tuple(cfg.stages))
-        if not (0 <= cfg.base_fraction <= 1 and 0 <= cfg.init_fraction <= 1
-                and cfg.base_fraction + cfg.init_fraction <= 1):
-            raise ValueError("curriculum.base_fraction and init_fraction must be in [0, 1] and sum to "
-                             f"at most 1, got {cfg.base_fraction} and {cfg.init_fraction}")
+        """``cfg`` must have passed :func:`check_curriculum` (MappoRun checks it first)."""
         self.cfg, self.policy, self.task, self.stepper = cfg, policy, task, stepper
         self.companions, self.total_frames, self.full_amplitude = companions, total_frames, full_amplitude
         self.trainer = None

@@ -91,25 +91,24 @@ class DistillRun:
         robots = {cfg.run.robot for cfg, _ in loaded.values()}
         if len(robots) != 1:
             raise ValueError(f"the teachers are for different robots: {sorted(robots)}")
-        self.dir = Path(run_dir)
-        self.checkpoint_path = self.dir / "checkpoints" / "last.pt"
-        if self.checkpoint_path.exists():
-            raise FileExistsError(f"{self.dir} already holds a distilled student; choose another --run-dir")
-        self.dir.mkdir(parents=True, exist_ok=True)
-        base_cfg = loaded["root"][0]
-        self.cfg = TrainConfig.from_dict(base_cfg.to_dict())  # the student: the root teacher's sizes
+        self.cfg = TrainConfig.from_dict(loaded["root"][0].to_dict())  # the student: the root teacher's sizes
         self.cfg.run.total_frames, self.cfg.recipe = total_frames, "distilled"
         self.cfg.curriculum.stages = ("rl",)
-        (self.dir / "config.json").write_text(json.dumps(self.cfg.to_dict(), indent=2))
-        torch.manual_seed(self.cfg.run.seed)
-        torch.set_num_threads(self.cfg.run.torch_threads)
-
-        collectors, self.envs, self.teachers = [], {}, {}
         half, worlds = self.cfg.ppo.frames_per_batch // 2, self.cfg.run.num_worlds // 2
         if worlds < 1 or half % worlds:
             raise ValueError(f"distillation splits run.num_worlds ({self.cfg.run.num_worlds}) and "
                              f"ppo.frames_per_batch ({self.cfg.ppo.frames_per_batch}) between the two "
                              "modes: half the batch must be a multiple of half the worlds")
+        self.dir = Path(run_dir)
+        self.checkpoint_path = self.dir / "checkpoints" / "last.pt"
+        if self.checkpoint_path.exists():
+            raise FileExistsError(f"{self.dir} already holds a distilled student; choose another --run-dir")
+        self.dir.mkdir(parents=True, exist_ok=True)  # only once every input has been checked
+        (self.dir / "config.json").write_text(json.dumps(self.cfg.to_dict(), indent=2))
+        torch.manual_seed(self.cfg.run.seed)
+        torch.set_num_threads(self.cfg.run.torch_threads)
+
+        collectors, self.envs, self.teachers = [], {}, {}
         self.student = None
         for mode, (teacher_cfg, modules) in loaded.items():
             # Each mode's env is the one its teacher was trained in (task settings included),

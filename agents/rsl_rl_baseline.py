@@ -117,5 +117,5 @@ def train(cfg: TrainConfig, run_dir: Path) -> Path:
     return path
 
 
-def load_actor(run_dir: Path, robot) -> TensorDictSequential:
-    return as_actor(torch.jit.load(str(run_dir / "policy.pt")), robot)
+def load_actor(run_dir: Path, robot, device: str = "cpu") -> TensorDictSequential:
+    return as_actor(torch.jit.load(str(run_dir / "policy.pt"), map_location=device), robot)

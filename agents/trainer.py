@@ -22,7 +22,7 @@ from jaeger_marl.envs.torchrl_env import HumanoidWbcTorchEnv
 
 from . import checkpoint as ckpt
 from .config import ModelConfig, TrainConfig
-from .curriculum import BASE, Curriculum, StageStepper, needs_base_companion
+from .curriculum import BASE, Curriculum, StageStepper, check_curriculum, needs_base_companion
 from .hooks import AdvantageHook, MinibatchIterator, ReturnScale, StatelessHook, TrainingStats
 from .run_logger import RunLogger
 from .mappo import GroupPPOLoss, make_gae
@@ -99,6 +99,11 @@ class MappoRun:
     def __init__(self, cfg: TrainConfig, run_dir: str | Path | None = None, progress_bar: bool = True,
                  resume: bool = False):
         self.cfg = cfg
+        ppo = cfg.ppo
+        if ppo.frames_per_batch % cfg.run.num_worlds:
+            raise ValueError(f"ppo.frames_per_batch ({ppo.frames_per_batch}) must be a multiple of "
+                             f"run.num_worlds ({cfg.run.num_worlds})")
+        check_curriculum(cfg.curriculum)  # bad settings fail before the run directory is touched
         torch.manual_seed(cfg.run.seed)
         torch.set_num_threads(cfg.run.torch_threads)
         self.dir = Path(run_dir) if run_dir is not None else fresh_run_dir(cfg)
@@ -107,10 +112,6 @@ class MappoRun:
         self.dir.mkdir(parents=True, exist_ok=True)
         (self.dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
 
-        ppo = cfg.ppo
-        if ppo.frames_per_batch % cfg.run.num_worlds:
-            raise ValueError(f"ppo.frames_per_batch ({ppo.frames_per_batch}) must be a multiple of "
-                             f"run.num_worlds ({cfg.run.num_worlds})")
         with_base = needs_base_companion(cfg.curriculum)
         self.env = make_env(cfg, companions={BASE: cfg.model} if with_base else None)
         self.policy: ActorCritic = build_policy(self.env, cfg.model)

@@ -42,6 +42,13 @@ def test_stage_lists_are_checked():
         check_stages(("base", "warmup"))
 
 
+def test_bad_stage_fractions_fail_before_the_run_directory_exists(tmp_path):
+    cfg = tiny("jaeger", "curriculum.base_fraction=0.8", "curriculum.init_fraction=0.4")
+    with pytest.raises(ValueError, match="sum to at most 1"):
+        MappoRun(cfg, tmp_path / "run", progress_bar=False)
+    assert not (tmp_path / "run").exists()
+
+
 def test_recipes_load_with_their_curricula():
     assert {"rl", "jaeger", "jaeger-no-init", "jaeger-single"} <= set(available_recipes())
     jaeger = load_config("quick", recipe="jaeger")
@@ -250,3 +257,4 @@ def test_distillation_checks_the_teachers_modes(teachers, tmp_path):
 
     with pytest.raises(ValueError, match="--root: .* trained in 'pose' mode"):
         DistillRun({"root": teachers["pose"], "pose": teachers["pose"]}, tmp_path / "s", total_frames=64)
+    assert not (tmp_path / "s").exists()  # nothing written for a refused run

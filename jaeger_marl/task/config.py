@@ -70,8 +70,7 @@ class TaskConfig:
             raise ValueError(f"clips must be one of {CLIP_SETS}, got {self.clips!r}")
         if self.episode_length_s <= 0:
             raise ValueError(f"episode_length_s must be > 0, got {self.episode_length_s}")
-        if not 0.0 <= self.amplitude_scale <= 2.0:
-            raise ValueError(f"amplitude_scale must be in [0, 2], got {self.amplitude_scale}")
+        check_amplitude_scale(self.amplitude_scale)
         self.randomization = resolve_randomization(self.randomization)
 
     @classmethod
@@ -86,6 +85,11 @@ class TaskConfig:
         out = asdict(self)
         out["randomization"] = asdict(self.randomization)
         return out
+
+
+def check_amplitude_scale(value: float) -> None:
+    if not 0.0 <= value <= 2.0:
+        raise ValueError(f"amplitude_scale must be in [0, 2], got {value}")
 
 
 def resolve_randomization(value) -> Randomization:

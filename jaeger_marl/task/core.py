@@ -30,7 +30,7 @@ from .. import snapshot
 from ..math import projected_gravity, quat_to_rpy
 from ..robots import Robot, get_robot
 from ..sim import BatchSim
-from .config import TaskConfig
+from .config import TaskConfig, check_amplitude_scale
 from .kinematics import SoleKinematics
 from .motion_library import MotionLibrary
 from .procedural import procedural_library
@@ -128,8 +128,7 @@ class WbcTask:
 
     def set_curriculum(self, *, amplitude_scale: float, hold_upper_default: bool) -> None:
         """Change the curriculum knobs mid-run; running episodes follow from their next step."""
-        if not 0.0 <= amplitude_scale <= 2.0:
-            raise ValueError(f"amplitude_scale must be in [0, 2], got {amplitude_scale}")
+        check_amplitude_scale(amplitude_scale)
         self.config.amplitude_scale = float(amplitude_scale)
         self.config.hold_upper_default = bool(hold_upper_default)
 
