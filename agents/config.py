@@ -80,10 +80,12 @@ class RunConfig:
     max_minutes: float = 0.0  # stop (with a checkpoint) after this much wall time; 0 = no limit
     eval_episodes: int = 16
     eval_seconds: float = 10.0
-    # Torch on one thread by default: its OpenMP workers spin between calls and compete with
-    # MuJoCo's pool (benchmarks/results/training.md, 2 cores, cpu preset: 7,006 vs 5,545 collection
-    # frames/s with 1 vs 2 torch threads; wider networks, as in the paper preset, gain from more).
+    # Torch threads while collecting: one by default, as its OpenMP workers spin between calls and
+    # compete with MuJoCo's pool (benchmarks/results/training.md: collection frames/s, cpu preset,
+    # torch on 1 vs 2 threads; wider networks, as in the paper preset, gain from more).
     torch_threads: int = 1
+    # Torch threads during the PPO update, when the physics is idle (0 = every usable core).
+    update_threads: int = 0
 
 
 @dataclass

@@ -27,7 +27,7 @@ from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
 from . import checkpoint as ckpt
 from .config import TrainConfig
-from .hooks import MinibatchIterator
+from .hooks import MinibatchIterator, TorchThreads
 from .policy import GROUPS, MEMORY, MEMORY_VALID, ActorCritic, build_policy
 from .run_logger import RunLogger
 from .trainer import make_env
@@ -106,7 +106,6 @@ class DistillRun:
         self.dir.mkdir(parents=True, exist_ok=True)  # only once every input has been checked
         (self.dir / "config.json").write_text(json.dumps(self.cfg.to_dict(), indent=2))
         torch.manual_seed(self.cfg.run.seed)
-        torch.set_num_threads(self.cfg.run.torch_threads)
 
         collectors, self.envs, self.teachers = [], {}, {}
         self.student = None
@@ -144,6 +143,7 @@ class DistillRun:
                                log_interval=self.cfg.ppo.frames_per_batch - 1,
                                num_epochs=self.cfg.ppo.num_epochs, save_trainer_interval=10**18)
         MinibatchIterator(self.cfg.ppo.num_minibatches, seed=self.cfg.run.seed).register(self.trainer)
+        TorchThreads(self.cfg.run.torch_threads, self.cfg.run.update_threads).register(self.trainer)
 
     def train(self) -> Path:
         self.trainer.train()

@@ -5,6 +5,7 @@ saved in checkpoints."""
 
 from __future__ import annotations
 
+import os
 import time
 
 import torch
@@ -22,6 +23,27 @@ class StatelessHook(TrainerHookBase):
 
     def load_state_dict(self, state_dict: dict) -> None:
         pass
+
+
+class TorchThreads(StatelessHook):
+    """Torch on ``collect`` threads while the env steps and on ``update`` threads (0 = every
+    usable core) for the PPO update: during collection torch's spinning OpenMP workers would
+    compete with MuJoCo's pool, while during the update the physics is idle and its cores are free."""
+
+    def __init__(self, collect: int, update: int):
+        self.collect = collect
+        self.update = update if update > 0 else len(os.sched_getaffinity(0))
+
+    def for_update(self) -> None:
+        torch.set_num_threads(self.update)
+
+    def for_collection(self) -> None:
+        torch.set_num_threads(self.collect)
+
+    def register(self, trainer, name: str = "torch_threads"):
+        self.for_collection()
+        trainer.register_op("pre_optim_steps", self.for_update)
+        trainer.register_op("post_steps", self.for_collection)
 
 
 class AdvantageHook(StatelessHook):

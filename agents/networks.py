@@ -63,13 +63,19 @@ class GTrXLBlock(nn.Module):
     def forward(self, x: torch.Tensor, keys: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """x [B, D] the new token; keys [B, K, D] memory + token (+ positions); valid [B, K]."""
         b, k, d = keys.shape
-        # One query per sample: broadcast products beat batched 1-row matmuls on CPU.
-        q = self.query(self.norm_attn(x)).view(b, 1, self.heads, self.head_dim)
-        kv = self.key_value(self.norm_attn(keys)).view(b, k, 2, self.heads, self.head_dim)
-        key, value = kv[:, :, 0], kv[:, :, 1]  # [B, K, H, hd]
-        scores = (key * q).sum(-1) / math.sqrt(self.head_dim)  # [B, K, H]
+        h, hd = self.heads, self.head_dim
+        normed = self.norm_attn(keys)
+        q = self.query(self.norm_attn(x)).view(b, h, hd).transpose(0, 1)  # [H, B, hd]
+        w_key, w_value = self.key_value.weight.view(2, h, hd, d).unbind(0)  # [H, hd, D] each
+        # One query per sample, so the projections are absorbed instead of applied to all K keys:
+        # q . (W_k y) = (W_k^T q) . y and sum_j a_j W_v y_j = W_v (sum_j a_j y_j). The same
+        # attention at about 1/K of the projection cost (rollouts and, above all, the PPO update).
+        query_in_key_space = torch.matmul(q, w_key).transpose(0, 1)  # [B, H, D]
+        scores = torch.bmm(normed, query_in_key_space.transpose(1, 2)) / math.sqrt(hd)  # [B, K, H]
         scores = scores.masked_fill(~valid[:, :, None], float("-inf"))
-        attended = (scores.softmax(dim=1)[..., None] * value).sum(1).reshape(b, d)
+        pooled = torch.bmm(scores.softmax(dim=1).transpose(1, 2), normed)  # [B, H, D]
+        attended = torch.matmul(pooled.transpose(0, 1), w_value.transpose(1, 2))  # [H, B, hd]
+        attended = attended.transpose(0, 1).reshape(b, d)
         x = self.gate_attn(x, self.out(attended))
         return self.gate_ff(x, self.ff(self.norm_ff(x)))
 

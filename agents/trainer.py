@@ -23,7 +23,8 @@ from jaeger_marl.envs.torchrl_env import HumanoidWbcTorchEnv
 from . import checkpoint as ckpt
 from .config import ModelConfig, TrainConfig
 from .curriculum import BASE, Curriculum, StageStepper, check_curriculum, needs_base_companion
-from .hooks import AdvantageHook, MinibatchIterator, ReturnScale, StatelessHook, TrainingStats
+from .hooks import (AdvantageHook, MinibatchIterator, ReturnScale, StatelessHook, TorchThreads,
+                    TrainingStats)
 from .run_logger import RunLogger
 from .mappo import GroupPPOLoss, make_gae
 from .policy import ActorCritic, build_policy, memory_primer
@@ -105,7 +106,6 @@ class MappoRun:
                              f"run.num_worlds ({cfg.run.num_worlds})")
         check_curriculum(cfg.curriculum)  # bad settings fail before the run directory is touched
         torch.manual_seed(cfg.run.seed)
-        torch.set_num_threads(cfg.run.torch_threads)
         self.dir = Path(run_dir) if run_dir is not None else fresh_run_dir(cfg)
         self.checkpoint_path = self.dir / "checkpoints" / "last.pt"
         saved = self._saved_state(resume)
@@ -123,7 +123,7 @@ class MappoRun:
                                    device=cfg.run.device, auto_register_policy_transforms=False)
         self.loss = GroupPPOLoss(self.policy, ppo)
         self.stepper = StageStepper()
-        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=ppo.lr, betas=tuple(ppo.betas))
+        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=ppo.lr, betas=tuple(ppo.betas), fused=True)
         self.logger = RunLogger(self.dir)
         self.trainer = Trainer(collector=self.collector, total_frames=cfg.run.total_frames, frame_skip=1,
                                optim_steps_per_batch=ppo.num_minibatches, loss_module=self.loss,
@@ -135,6 +135,7 @@ class MappoRun:
                                save_trainer_interval=10**18)
         scale = ReturnScale(ppo.gamma, cfg.run.num_worlds)
         self.hooks = {
+            "torch_threads": TorchThreads(cfg.run.torch_threads, cfg.run.update_threads),
             "return_scale": scale,
             "advantage": AdvantageHook(make_gae(self.policy, ppo), scale),
             "minibatches": MinibatchIterator(ppo.num_minibatches, seed=cfg.run.seed),

@@ -25,7 +25,6 @@ import time
 from pathlib import Path
 
 import torch
-from torchrl.envs.utils import step_mdp
 
 from jaeger_marl.agents.config import load_config
 from jaeger_marl.agents.deploy import DeployedPolicy
@@ -36,14 +35,15 @@ RESULTS = Path(__file__).with_name("results")
 
 
 def env_only_rate(cfg, steps: int) -> float:
-    """Frames/s of the batched env alone, random actions drawn from its spec."""
+    """Frames/s of the batched env alone, random actions drawn from its spec, stepped as the
+    collector steps it (``step_and_maybe_reset``: fallen worlds are reset, as in training)."""
     env = make_env(cfg)
     td = env.reset()
     for _ in range(5):
-        td = step_mdp(env.step(env.rand_action(td)))
+        _, td = env.step_and_maybe_reset(env.rand_action(td))
     start = time.perf_counter()
     for _ in range(steps):
-        td = step_mdp(env.step(env.rand_action(td)))
+        _, td = env.step_and_maybe_reset(env.rand_action(td))
     rate = steps * cfg.run.num_worlds / (time.perf_counter() - start)
     env.close()
     return rate
@@ -60,10 +60,10 @@ def collection_rate(cfg, torch_threads: int, steps: int = 100) -> float:
     td = env.reset()
     with torch.no_grad():
         for _ in range(10):
-            td = step_mdp(env.step(actor(td)))
+            _, td = env.step_and_maybe_reset(actor(td))
         start = time.perf_counter()
         for _ in range(steps):
-            td = step_mdp(env.step(actor(td)))
+            _, td = env.step_and_maybe_reset(actor(td))
         rate = steps * cfg.run.num_worlds / (time.perf_counter() - start)
     env.close()
     torch.set_num_threads(previous)

@@ -19,7 +19,7 @@ from torchrl.envs.utils import step_mdp
 from jaeger_marl.agents.config import load_config
 from jaeger_marl.agents.evaluate import ROOT_METRICS, evaluate
 from jaeger_marl.agents.mappo import GroupPPOLoss, make_gae, shared_reward
-from jaeger_marl.agents.networks import GatedTransformerXL, LowerActor, MLPActor
+from jaeger_marl.agents.networks import GatedTransformerXL, GTrXLBlock, LowerActor, MLPActor
 from jaeger_marl.agents.policy import MEMORY, MEMORY_VALID, build_policy
 from jaeger_marl.agents.trainer import MappoRun, make_env
 from train_fixtures import TINY, tiny_config
@@ -38,6 +38,38 @@ def test_gtrxl_shapes_and_memory_slide():
     torch.testing.assert_close(new_memory[:, :4], memory[:, 1:])
     torch.testing.assert_close(new_memory[:, 4, 0], net.embed(token))
     assert new_valid[:, -1].all() and torch.equal(new_valid[:, :4], valid[:, 1:])
+
+
+def test_attention_equals_projecting_every_key():
+    """The block's absorbed projections compute textbook multi-head attention (keys and values
+    projected one by one), for the output and for every parameter's gradient."""
+    torch.manual_seed(0)
+    block = GTrXLBlock(12, 3, gru_bias=0.0)
+    x = torch.randn(5, 12)
+    keys = torch.cat([torch.randn(5, 6, 12), x[:, None]], dim=1)
+    valid = torch.rand(5, 7) > 0.4
+    valid[:, -1] = True
+
+    def textbook() -> torch.Tensor:
+        b, k, d = keys.shape
+        q = block.query(block.norm_attn(x)).view(b, 1, 3, 4)
+        key, value = block.key_value(block.norm_attn(keys)).view(b, k, 2, 3, 4).unbind(2)
+        scores = (key * q).sum(-1).masked_fill(~valid[:, :, None], float("-inf")) / 2.0
+        attended = (scores.softmax(dim=1)[..., None] * value).sum(1).reshape(b, d)
+        y = block.gate_attn(x, block.out(attended))
+        return block.gate_ff(y, block.ff(block.norm_ff(y)))
+
+    weights = torch.randn(5, 12)
+    outputs, grads = [], []
+    for forward in (lambda: block(x, keys, valid), textbook):
+        block.zero_grad()
+        out = forward()
+        (out * weights).sum().backward()
+        outputs.append(out.detach())
+        grads.append({n: p.grad.clone() for n, p in block.named_parameters()})
+    torch.testing.assert_close(outputs[0], outputs[1])
+    for name in grads[0]:
+        torch.testing.assert_close(grads[0][name], grads[1][name], msg=name)
 
 
 def test_invalid_memory_cannot_influence_output():
@@ -144,11 +176,15 @@ def test_loss_decreases_on_a_fixed_batch():
 
 # ------------------------------------------------------------------------------- trainer
 def test_two_iteration_training_run(tmp_path):
-    cfg = tiny_config("run.total_frames=128")
+    cfg = tiny_config("run.total_frames=128", "run.torch_threads=1", "run.update_threads=2")
     run = MappoRun(cfg, tmp_path / "run", progress_bar=False)
     before = {k: v.clone() for k, v in run.policy.actors["lower"].state_dict().items()}
+    threads = {"collect": set(), "update": set()}  # torch's thread count seen in each phase
+    run.trainer.register_op("batch_process", lambda b: threads["collect"].add(torch.get_num_threads()) or b)
+    run.trainer.register_op("post_optim", lambda: threads["update"].add(torch.get_num_threads()))
     run.train()
     run.close()
+    assert threads == {"collect": {1}, "update": {2}}
     assert run.trainer.collected_frames == 128
     after = run.policy.actors["lower"].state_dict()
     assert any(not torch.equal(before[k], after[k]) for k in before)
