@@ -17,7 +17,7 @@ smoothness = RMS of the second difference (rad per frame^2) of the six shoulder 
 two real OMOMO clips, which the script fetches with ``pip download`` into ``--cache`` (it says
 so when it does). No curation filter is applied (the paper evaluates on all of AMASS).
 
-    python benchmarks/retargeting.py                 # both robots (~15 min on 2 busy cores)
+    python benchmarks/retargeting.py                 # both robots (about 2.5 min on 2 quiet cores)
     python benchmarks/retargeting.py --robot h1 --ik-iterations 100
 """
 
@@ -51,7 +51,7 @@ from jaeger_marl.motion.streaming import StreamingRetargeter
 from jaeger_marl.robots import ROBOT_NAMES, get_robot
 
 HERE = Path(__file__).resolve().parent
-HELD_OUT_SEED = 10_000  # the shipped MLPs were trained on procedural seeds 0..79
+HELD_OUT_SEED = 10_000  # the shipped MLPs were trained on procedural seeds 0..239
 SMOOTH_FRAMES = 2000  # the paper's smoothness sequence length
 TARGETS = {"mlp_us": 50.0, "mlp_fps": 1e6, "error_ratio": 1.05, "smooth_ratio": 2.0}
 

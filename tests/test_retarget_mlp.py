@@ -109,6 +109,37 @@ def test_streaming_rejects_a_fit_with_other_keypoints(tiny, motion):
         mlp.poses(np.zeros((2, len(no_toes), 3)), no_toes)
 
 
+def test_root_offset_outputs(tmp_path, tiny, motion):
+    """Pairs with the teacher's root offset give 3 more outputs: the root leaves the pelvis target
+    by the predicted offset (heading frame), and the file round-trips; pairs without it keep the
+    root on the target (the older file layout)."""
+    mlp, fit = tiny
+    robot = get_robot("h1")
+    targets = fit.targets(motion)
+    assert not mlp.has_root_offset
+    np.testing.assert_array_equal(mlp.poses(targets, fit.keypoints).root_pos, targets[:, 0])
+    feats = pose_features(targets, fit.keypoints)
+    pairs = TrainingPairs(feats, np.tile(robot.default_pose, (len(feats), 1)),
+                          np.tile([1.0, 0, 0, 0, 1, 0], (len(feats), 1)), np.zeros(len(feats), int),
+                          np.tile([0.05, -0.02, 0.01], (len(feats), 1)))
+    config = TrainConfig(steps=300, hidden=32, keypoint_weight=0.0)  # regression only: learn the constant
+    with_offset = train_mlp(robot, pairs, config, log=lambda s: None)
+    assert with_offset.has_root_offset and with_offset.weights[4].shape == (robot.num_dof + 9, 32)
+    with_offset.save(tmp_path / "w.npz")
+    back = MLPRetargeter.load(tmp_path / "w.npz")
+    assert back.has_root_offset
+    dof, root6, offset = back.predict_all(feats)
+    np.testing.assert_array_equal(back.predict(feats)[0], dof)
+    np.testing.assert_allclose(offset, np.broadcast_to([0.05, -0.02, 0.01], offset.shape), atol=0.01)
+    poses = back.poses(targets, fit.keypoints)
+    moved = poses.root_pos - targets[:, 0]
+    np.testing.assert_allclose(np.linalg.norm(moved, axis=1), np.linalg.norm(offset, axis=1), atol=1e-9)
+    np.testing.assert_allclose(moved[:, 2], offset[:, 2], atol=1e-9)  # yaw-only heading rotation
+    stream = StreamingRetargeter(back, fit)  # streaming uses the joint outputs only
+    joints = motion.positions[:, [motion.index(n) for n in stream.joint_names]]
+    np.testing.assert_allclose(stream(joints[3]), dof[3], atol=1e-4)
+
+
 @pytest.mark.parametrize("name", ["h1", "h1_2"])
 def test_shipped_default_weights(name, motion):
     robot = get_robot(name)

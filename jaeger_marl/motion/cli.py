@@ -133,7 +133,8 @@ def _train(args: argparse.Namespace) -> int:
     _set_torch_threads(args.threads)
     robot = get_robot(args.robot)
     config = TrainConfig(hidden=args.hidden, activation=args.activation, steps=args.steps,
-                         batch=args.batch, learning_rate=args.lr, seed=args.seed)
+                         batch=args.batch, learning_rate=args.lr, keypoint_weight=args.keypoint_weight,
+                         input_noise=args.input_noise, seed=args.seed)
     motions = _human_motions(args)
     clips = teacher_clips(robot, motions, IKConfig(iterations=args.ik_iterations,
                                                    smoothness=TEACHER_SMOOTHNESS), _progress)
@@ -175,5 +176,10 @@ def add_commands(subparsers) -> None:
     t.add_argument("--lr", type=float, default=2e-3)
     t.add_argument("--hidden", type=int, default=128)
     t.add_argument("--activation", default="silu", choices=("silu", "relu"))
+    t.add_argument("--keypoint-weight", type=float, default=1000.0,
+                   help="weight of the mean squared keypoint distance (m^2) against the normalised "
+                        "regression to the teacher")
+    t.add_argument("--input-noise", type=float, default=0.005,
+                   help="m of Gaussian noise on the input keypoints during training")
     t.add_argument("--out", required=True, help="weights file to write (.npz)")
     t.set_defaults(func=_train)

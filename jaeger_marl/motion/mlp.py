@@ -2,7 +2,11 @@
 
 Input: :func:`~jaeger_marl.motion.features.pose_features` of the robot-sized keypoints (pelvis-
 relative, heading frame). Output: joint angles (clipped to the limits) and, so whole clips can be
-written, the root orientation relative to the heading frame as a 6D rotation (Zhou et al. 2019).
+written, the root orientation relative to the heading frame as a 6D rotation (Zhou et al. 2019)
+and, optionally, the root position relative to the pelvis target in the heading frame (m). The IK
+teacher moves the root off the pelvis target when that fits the other keypoints better (about 1 cm
+horizontally, depending on the pose); pinning the teacher's root there raised its keypoint error
+by ~9 % on the held-out 2000-frame clip (H1), so the MLP predicts the offset too.
 The weights file is a plain ``.npz`` (numpy only at inference; torch only to train) holding the
 layers, the input/output normalisation, the robot's joint names and limits, the keypoint names
 and a JSON ``info`` string (how it was trained). Saving is atomic.
@@ -26,6 +30,7 @@ from .rotations import orthonormal_frame
 
 ACTIVATIONS = ("silu", "relu")
 ROOT_DIM = 6
+OFFSET_DIM = 3  # optional root offset outputs, after the 6D root (files without it still load)
 _ARRAYS = ("w0", "b0", "w1", "b1", "w2", "b2", "in_mean", "in_std", "out_mean", "out_std",
            "joint_lower", "joint_upper")
 
@@ -46,6 +51,7 @@ class MLPRetargeter:
     keypoint_names: tuple[str, ...]
     activation: str
     weights: tuple[np.ndarray, ...]  # (w0, b0, w1, b1, w2, b2); w: (out, in), float32
+    # outputs: ndof joint angles, 6D root rotation, then (optional) 3 root offset
     in_mean: np.ndarray
     in_std: np.ndarray
     out_mean: np.ndarray
@@ -59,6 +65,8 @@ class MLPRetargeter:
             raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
         w0, b0, w1, b1, w2, b2 = self.weights
         n_in, n_out = 3 * (len(self.keypoint_names) - 1), len(self.joint_names) + ROOT_DIM
+        if len(w2) == n_out + OFFSET_DIM:
+            n_out += OFFSET_DIM
         shapes_ok = (w0.shape[1] == n_in and w1.shape == (w0.shape[0], w0.shape[0])
                      and w2.shape == (n_out, w1.shape[0]) and b0.shape == (w0.shape[0],)
                      and b1.shape == (w1.shape[0],) and b2.shape == (n_out,)
@@ -76,16 +84,29 @@ class MLPRetargeter:
     def num_dof(self) -> int:
         return len(self.joint_names)
 
+    @property
+    def has_root_offset(self) -> bool:
+        """Whether the network also predicts the root position relative to the pelvis target."""
+        return len(self.out_mean) == self.num_dof + ROOT_DIM + OFFSET_DIM
+
     # ------------------------------------------------------------------ batched inference
-    def predict(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(N, F) features -> joint angles (N, ndof) within limits, root 6D in the heading frame (N, 6)."""
+    def predict_all(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N, F) features -> joint angles (N, ndof) within limits, root 6D in the heading frame
+        (N, 6), root offset from the pelvis target in the heading frame (N, 3; zeros when the
+        weights have no offset outputs)."""
         w0, b0, w1, b1, w2, b2 = self.weights
         x = ((features - self.in_mean) / self.in_std).astype(np.float32)
         h = activation(self.activation, x @ w0.T + b0)
         h = activation(self.activation, h @ w1.T + b1)
-        y = (h @ w2.T + b2) * self.out_std + self.out_mean
-        dof = np.clip(y[:, :self.num_dof], self.joint_lower, self.joint_upper)
-        return dof.astype(np.float64), y[:, self.num_dof:].astype(np.float64)
+        y = ((h @ w2.T + b2) * self.out_std + self.out_mean).astype(np.float64)
+        n, r = self.num_dof, self.num_dof + ROOT_DIM
+        dof = np.clip(y[:, :n], self.joint_lower, self.joint_upper)
+        offset = y[:, r:r + OFFSET_DIM] if self.has_root_offset else np.zeros((len(y), OFFSET_DIM))
+        return dof, y[:, n:r], offset
+
+    def predict(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, F) features -> joint angles (N, ndof) within limits, root 6D in the heading frame (N, 6)."""
+        return self.predict_all(features)[:2]
 
     def check_keypoints(self, keypoints: tuple[Keypoint, ...]) -> None:
         names = tuple(k.name for k in keypoints)
@@ -95,12 +116,14 @@ class MLPRetargeter:
                              f"gives {list(names)} (missing {missing})")
 
     def poses(self, targets: np.ndarray, keypoints: tuple[Keypoint, ...]) -> RobotPoses:
-        """Pipeline method: joints from the MLP, root at the pelvis target, heading from the hips."""
+        """Pipeline method: joints from the MLP, root at the pelvis target plus the predicted
+        offset (if the weights have one), orientation relative to the hips' heading."""
         self.check_keypoints(keypoints)
-        dof, root6 = self.predict(pose_features(targets, keypoints))
+        dof, root6, offset = self.predict_all(pose_features(targets, keypoints))
+        heading = heading_rotation(targets, keypoints)
         # 6D -> matrix: Gram-Schmidt on the two columns, as fk.rotation_6d_to_matrix in training
-        rot = heading_rotation(targets, keypoints) @ orthonormal_frame(root6[:, :3], root6[:, 3:], "xy")
-        return RobotPoses(dof, targets[:, 0].copy(), rot)
+        rot = heading @ orthonormal_frame(root6[:, :3], root6[:, 3:], "xy")
+        return RobotPoses(dof, targets[:, 0] + np.einsum("tij,tj->ti", heading, offset), rot)
 
     def check_robot(self, robot: Robot) -> None:
         if tuple(robot.joint_names) != self.joint_names:

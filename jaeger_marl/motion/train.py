@@ -2,10 +2,11 @@
 
 Pairs come from :class:`~jaeger_marl.motion.retarget.Retargeter` with the IK teacher and
 :data:`TEACHER_CRITERIA`: capture glitches and discontinuous / failed IK frames are dropped, poses
-the robot could not balance in are kept. The loss is the normalised regression to the teacher's joint angles and root
-rotation plus a keypoint term: our differentiable FK places the predicted pose and compares its
-keypoints with the targets, so the MLP is pulled towards the pose, not only towards the teacher's
-(sometimes arbitrary) choice among equivalent joint angles.
+the robot could not balance in are kept. The loss is the normalised regression to the teacher's joint angles, root
+rotation and root offset from the pelvis target, plus a keypoint term: our differentiable FK
+places the predicted pose and compares its keypoints with the targets, so the MLP is pulled
+towards the pose, not only towards the teacher's (sometimes arbitrary) choice among equivalent
+joint angles.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from .fk import rotation_6d_to_matrix
 from .human import HumanMotion
 from .ik import KeypointModel
 from .keypoints import Keypoint, robot_keypoints
-from .mlp import ACTIVATIONS, ROOT_DIM, MLPRetargeter
+from .mlp import ACTIVATIONS, OFFSET_DIM, ROOT_DIM, MLPRetargeter
 from .retarget import RetargetedClip
 from .rotations import quat_to_matrix
 
@@ -33,12 +34,15 @@ torch = require_torch()
 
 @dataclass(frozen=True)
 class TrainingPairs:
-    """Features (N, F) and teacher outputs: joint angles (N, ndof), root 6D in the heading frame (N, 6)."""
+    """Features (N, F) and teacher outputs: joint angles (N, ndof), root 6D in the heading frame
+    (N, 6) and, optionally, the root position minus the pelvis target in the heading frame (N, 3).
+    Without ``root_offset`` the MLP gets no offset outputs and keeps the root on the pelvis target."""
 
     features: np.ndarray
     dof_pos: np.ndarray
     root_6d: np.ndarray
     clip_id: np.ndarray  # (N,) index of the clip each frame came from (for held-out splits)
+    root_offset: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -49,14 +53,18 @@ def pairs_from_clips(clips: Sequence[RetargetedClip]) -> TrainingPairs:
     """Turn retargeted clips (with their targets) into training pairs."""
     if not clips:
         raise ValueError("no retargeted clips to learn from")
-    feats, dofs, roots, ids = [], [], [], []
+    feats, dofs, roots, ids, offsets = [], [], [], [], []
     for k, rc in enumerate(clips):
-        rel = np.swapaxes(heading_rotation(rc.targets, rc.keypoints), -1, -2) @ quat_to_matrix(rc.clip.root_quat)
+        to_heading = np.swapaxes(heading_rotation(rc.targets, rc.keypoints), -1, -2)
+        rel = to_heading @ quat_to_matrix(rc.clip.root_quat)
         feats.append(pose_features(rc.targets, rc.keypoints))
         dofs.append(rc.clip.dof_pos)
         roots.append(np.concatenate([rel[..., 0], rel[..., 1]], axis=-1))
+        # the clip's root (after the ground-contact fix) relative to the pelvis target
+        offsets.append(np.einsum("tij,tj->ti", to_heading, rc.clip.root_pos - rc.targets[:, 0]))
         ids.append(np.full(len(rc.targets), k))
-    return TrainingPairs(np.concatenate(feats), np.concatenate(dofs), np.concatenate(roots), np.concatenate(ids))
+    return TrainingPairs(np.concatenate(feats), np.concatenate(dofs), np.concatenate(roots), np.concatenate(ids),
+                         np.concatenate(offsets))
 
 
 @dataclass(frozen=True)
@@ -66,14 +74,15 @@ class TrainConfig:
     steps: int = 20000
     batch: int = 512
     learning_rate: float = 2e-3
-    keypoint_weight: float = 100.0  # weight of the mean squared keypoint distance (m^2)
+    keypoint_weight: float = 1000.0  # weight of the mean squared keypoint distance (m^2)
     input_noise: float = 0.005  # m of Gaussian noise on the keypoints during training (robustness)
     seed: int = 0
 
     def __post_init__(self):
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
-        if self.hidden < 1 or self.steps < 1 or self.batch < 1 or not self.learning_rate > 0:
+        if (self.hidden < 1 or self.steps < 1 or self.batch < 1 or not self.learning_rate > 0
+                or not self.keypoint_weight >= 0 or not self.input_noise >= 0):
             raise ValueError(f"invalid TrainConfig {self}")
 
 
@@ -95,7 +104,8 @@ def train_mlp(robot: Robot, pairs: TrainingPairs, config: TrainConfig = TrainCon
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     x = pairs.features.astype(np.float64)
-    y = np.concatenate([pairs.dof_pos, pairs.root_6d], axis=1)
+    offset = pairs.root_offset is not None
+    y = np.concatenate([pairs.dof_pos, pairs.root_6d] + ([pairs.root_offset] if offset else []), axis=1)
     in_mean, in_std = x.mean(0), x.std(0) + 1e-3
     out_mean, out_std = y.mean(0), y.std(0) + 1e-3
     t = lambda a: torch.as_tensor(a, dtype=torch.float32)
@@ -117,8 +127,13 @@ def train_mlp(robot: Robot, pairs: TrainingPairs, config: TrainConfig = TrainCon
         loss_reg = ((pred - ys[idx]) ** 2).mean()
         out = pred * out_std_t + out_mean_t
         root = rotation_6d_to_matrix(out[:, n:n + ROOT_DIM])
-        pts = fk(origin, root, out[:, :n])[:, 1:]  # keypoints except the pelvis (at the origin)
-        loss_kp = ((pts - xs[idx].view(config.batch, -1, 3)) ** 2).sum(-1).mean()
+        goal = xs[idx].view(config.batch, -1, 3)
+        if offset:  # every keypoint, the pelvis (target: the origin) included
+            pts = fk(out[:, n + ROOT_DIM:n + ROOT_DIM + OFFSET_DIM], root, out[:, :n])
+            goal = torch.cat([origin[:, None], goal], dim=1)
+        else:  # keypoints except the pelvis (at the origin)
+            pts = fk(origin, root, out[:, :n])[:, 1:]
+        loss_kp = ((pts - goal) ** 2).sum(-1).mean()
         loss = loss_reg + config.keypoint_weight * loss_kp
         opt.zero_grad(set_to_none=True)
         loss.backward()
