@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -43,6 +44,8 @@ def summarise(run_dir: Path, command: list[str]) -> str:
     """``command``: the training command line(s) the run recorded (one per invocation)."""
     rows = json.loads((run_dir / "eval.json").read_text())
     frames, _ = last_value(run_dir / "metrics.csv", "episode_length")
+    config = json.loads((run_dir / "config.json").read_text())
+    run = config["run"]
     keys = list(rows["trained"])
     table = ["| policy | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
     for name, metrics in rows.items():
@@ -56,8 +59,9 @@ def summarise(run_dir: Path, command: list[str]) -> str:
         "",
         *[f"Command: `{line}`  " for line in command],
         f"Summary: `python {' '.join(sys.argv)}`  ",
-        f"Date: {datetime.date.today()}; {frames:,} training frames; 2-core CPU (torch 1 thread, "
-        "MuJoCo pool 2 threads), shared with other jobs during the run.",
+        f"Date: {datetime.date.today()}; {frames:,} training frames; {os.cpu_count()}-core CPU (torch on "
+        f"{run['torch_threads']} thread(s) while collecting and {run.get('update_threads', 1) or 'every core'} "
+        f"during the update, MuJoCo pool {config['task'].get('nthread', 1)} threads).",
         "",
         f"Training episodes (finished in a batch, stochastic actions): mean length {first_len:.0f} -> "
         f"{final_len:.0f} steps of 20 ms; final mean return {final_ret:.1f}.",
