@@ -103,6 +103,7 @@ class DistillRun:
         self.checkpoint_path = self.dir / "checkpoints" / "last.pt"
         if self.checkpoint_path.exists():
             raise FileExistsError(f"{self.dir} already holds a distilled student; choose another --run-dir")
+        threads = TorchThreads(self.cfg.run.torch_threads, self.cfg.run.update_threads)
         self.dir.mkdir(parents=True, exist_ok=True)  # only once every input has been checked
         (self.dir / "config.json").write_text(json.dumps(self.cfg.to_dict(), indent=2))
         torch.manual_seed(self.cfg.run.seed)
@@ -143,7 +144,7 @@ class DistillRun:
                                log_interval=self.cfg.ppo.frames_per_batch - 1,
                                num_epochs=self.cfg.ppo.num_epochs, save_trainer_interval=10**18)
         MinibatchIterator(self.cfg.ppo.num_minibatches, seed=self.cfg.run.seed).register(self.trainer)
-        TorchThreads(self.cfg.run.torch_threads, self.cfg.run.update_threads).register(self.trainer)
+        threads.register(self.trainer)
 
     def train(self) -> Path:
         self.trainer.train()

@@ -31,8 +31,12 @@ class TorchThreads(StatelessHook):
     compete with MuJoCo's pool, while during the update the physics is idle and its cores are free."""
 
     def __init__(self, collect: int, update: int):
+        if collect < 1:
+            raise ValueError(f"run.torch_threads must be >= 1, got {collect}")
+        if update < 0:
+            raise ValueError(f"run.update_threads must be >= 0 (0 = every usable core), got {update}")
         self.collect = collect
-        self.update = update if update > 0 else len(os.sched_getaffinity(0))
+        self.update = update or len(os.sched_getaffinity(0))
 
     def for_update(self) -> None:
         torch.set_num_threads(self.update)

@@ -104,7 +104,9 @@ class MappoRun:
         if ppo.frames_per_batch % cfg.run.num_worlds:
             raise ValueError(f"ppo.frames_per_batch ({ppo.frames_per_batch}) must be a multiple of "
                              f"run.num_worlds ({cfg.run.num_worlds})")
-        check_curriculum(cfg.curriculum)  # bad settings fail before the run directory is touched
+        # Bad settings fail before the run directory is touched.
+        check_curriculum(cfg.curriculum)
+        threads = TorchThreads(cfg.run.torch_threads, cfg.run.update_threads)
         torch.manual_seed(cfg.run.seed)
         self.dir = Path(run_dir) if run_dir is not None else fresh_run_dir(cfg)
         self.checkpoint_path = self.dir / "checkpoints" / "last.pt"
@@ -123,7 +125,8 @@ class MappoRun:
                                    device=cfg.run.device, auto_register_policy_transforms=False)
         self.loss = GroupPPOLoss(self.policy, ppo)
         self.stepper = StageStepper()
-        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=ppo.lr, betas=tuple(ppo.betas), fused=True)
+        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=ppo.lr, betas=tuple(ppo.betas),
+                                          fused=True)
         self.logger = RunLogger(self.dir)
         self.trainer = Trainer(collector=self.collector, total_frames=cfg.run.total_frames, frame_skip=1,
                                optim_steps_per_batch=ppo.num_minibatches, loss_module=self.loss,
@@ -135,7 +138,7 @@ class MappoRun:
                                save_trainer_interval=10**18)
         scale = ReturnScale(ppo.gamma, cfg.run.num_worlds)
         self.hooks = {
-            "torch_threads": TorchThreads(cfg.run.torch_threads, cfg.run.update_threads),
+            "torch_threads": threads,
             "return_scale": scale,
             "advantage": AdvantageHook(make_gae(self.policy, ppo), scale),
             "minibatches": MinibatchIterator(ppo.num_minibatches, seed=cfg.run.seed),
@@ -160,7 +163,8 @@ class MappoRun:
                                       f"continue it with --resume {self.dir} or choose another --run-dir")
             return None
         state = ckpt.load(self.checkpoint_path)
-        if state["config"] != self.cfg.to_dict():
+        # Settings added since the checkpoint was written take their defaults in both.
+        if TrainConfig.from_dict(state["config"]).to_dict() != self.cfg.to_dict():
             raise ValueError("the checkpoint was written with a different config; resume with the "
                              "run's own config.json (jaeger-marl train --resume RUN_DIR)")
         return state

@@ -259,7 +259,30 @@ def test_an_existing_run_is_never_overwritten(tmp_path):
     assert after == before
 
 
+def test_a_checkpoint_from_before_a_new_setting_still_resumes(tmp_path):
+    """A setting added since a checkpoint was written takes its default: the run resumes."""
+    cfg = tiny_config("run.total_frames=64")
+    run = MappoRun(cfg, tmp_path / "a", progress_bar=False)
+    run.train()
+    run.close()
+    path = tmp_path / "a" / "checkpoints" / "last.pt"
+    state = torch.load(path, weights_only=False)
+    del state["config"]["run"]["update_threads"]  # as written before the setting existed
+    torch.save(state, path)
+    resumed = MappoRun(cfg, tmp_path / "a", progress_bar=False, resume=True)
+    assert resumed.trainer.collected_frames == 64
+    resumed.close()
+
+
 # -------------------------------------------------------------------------------- config
+@pytest.mark.parametrize("setting, message", [("run.update_threads=-1", "run.update_threads must be >= 0"),
+                                              ("run.torch_threads=0", "run.torch_threads must be >= 1")])
+def test_bad_thread_counts_fail_before_the_run_directory_exists(tmp_path, setting, message):
+    with pytest.raises(ValueError, match=message):
+        MappoRun(tiny_config(setting), tmp_path / "run", progress_bar=False)
+    assert not (tmp_path / "run").exists()
+
+
 def test_wrong_config_key_is_named():
     with pytest.raises(ValueError, match="ppo.lrr"):
         load_config("quick", ["ppo.lrr=1e-3"])
