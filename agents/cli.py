@@ -119,6 +119,8 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _distill(args: argparse.Namespace) -> int:
+    from jaeger_marl.atomic import atomic_write
+
     from .distill import DistillRun
     from .evaluate import evaluate, markdown_table
 
@@ -137,7 +139,8 @@ def _distill(args: argparse.Namespace) -> int:
                         "distilled student": evaluate(cfg, student, **kw)}
         print(f"\n{mode} mode: {args.episodes} robots x {args.seconds:g} s")
         print(markdown_table(tables[mode]))
-    (run.dir / "eval.json").write_text(json.dumps(tables, indent=2))
+    with atomic_write(run.dir / "eval.json") as f:  # as train's: written whole or not at all
+        f.write(json.dumps(tables, indent=2).encode())
     print(f"\nstudent checkpoint: {path} (evaluate with jaeger-marl eval {path} --mode root|pose)")
     return 0
 

@@ -1,7 +1,8 @@
 """The paper's evaluation metrics for one mode (section 4 and HOVER's evaluator definitions).
 
 Every world runs one episode of ``seconds`` with deterministic actions (the Gaussian means), on
-the clips held out from training when the policy was trained on the ``train`` split; an error is averaged over the frames a robot is still up, then over robots. Root mode:
+the clips held out from training when the policy was trained on the ``train`` split; an error is
+averaged over the frames a robot is still up, then over robots. Root mode:
 E_root_lin_vel = ||v_cmd,xy - v_xy|| in the heading frame (m/s), E_root_ang_vel = |yaw-rate error|
 (rad/s), E_upper_j = mean |q_ref - q| over upper joints (rad). Pose mode adds the root velocity,
 height, roll, pitch and yaw errors and E_lower_j. ``survival`` is the fraction of robots that did

@@ -34,17 +34,23 @@ from jaeger_marl.agents.trainer import MappoRun, make_env
 RESULTS = Path(__file__).with_name("results")
 
 
-def env_only_rate(cfg, steps: int) -> float:
-    """Frames/s of the batched env alone, random actions drawn from its spec, stepped as the
-    collector steps it (``step_and_maybe_reset``: fallen worlds are reset, as in training)."""
-    env = make_env(cfg)
+def stepping_rate(env, act, steps: int, warmup: int) -> float:
+    """Frames/s of ``env`` stepped as the collector steps it (``step_and_maybe_reset``: fallen
+    worlds are reset, as in training), with ``act`` filling each step's actions."""
     td = env.reset()
-    for _ in range(5):
-        _, td = env.step_and_maybe_reset(env.rand_action(td))
-    start = time.perf_counter()
-    for _ in range(steps):
-        _, td = env.step_and_maybe_reset(env.rand_action(td))
-    rate = steps * cfg.run.num_worlds / (time.perf_counter() - start)
+    with torch.no_grad():
+        for _ in range(warmup):
+            _, td = env.step_and_maybe_reset(act(td))
+        start = time.perf_counter()
+        for _ in range(steps):
+            _, td = env.step_and_maybe_reset(act(td))
+        return steps * env.batch_size[0] / (time.perf_counter() - start)
+
+
+def env_only_rate(cfg, steps: int) -> float:
+    """Frames/s of the batched env alone, random actions drawn from its spec."""
+    env = make_env(cfg)
+    rate = stepping_rate(env, env.rand_action, steps, warmup=5)
     env.close()
     return rate
 
@@ -55,16 +61,7 @@ def collection_rate(cfg, torch_threads: int, steps: int = 100) -> float:
     previous = torch.get_num_threads()
     torch.set_num_threads(torch_threads)
     env = make_env(cfg)
-    policy = build_policy(env, cfg.model)
-    actor = policy.acting
-    td = env.reset()
-    with torch.no_grad():
-        for _ in range(10):
-            _, td = env.step_and_maybe_reset(actor(td))
-        start = time.perf_counter()
-        for _ in range(steps):
-            _, td = env.step_and_maybe_reset(actor(td))
-        rate = steps * cfg.run.num_worlds / (time.perf_counter() - start)
+    rate = stepping_rate(env, build_policy(env, cfg.model).acting, steps, warmup=10)
     env.close()
     torch.set_num_threads(previous)
     return rate

@@ -484,3 +484,5 @@ def test_train_and_eval_clip_sets_are_disjoint_and_cover_the_library():
     assert names["train"] | names["eval"] == names["all"] and len(names["eval"]) == 2
     with pytest.raises(ValueError, match="clips must be one of"):
         TaskConfig(clips="test")
+    with pytest.raises(ValueError, match="holdout_fraction must be in"):
+        TaskConfig(clips="train", holdout_fraction=1.5)

@@ -68,6 +68,8 @@ class TaskConfig:
                 raise ValueError(f"{name}: range low > high: {(lo, hi)}")
         if self.clips not in CLIP_SETS:
             raise ValueError(f"clips must be one of {CLIP_SETS}, got {self.clips!r}")
+        if not 0.0 < self.holdout_fraction < 1.0:
+            raise ValueError(f"holdout_fraction must be in (0, 1), got {self.holdout_fraction}")
         if self.episode_length_s <= 0:
             raise ValueError(f"episode_length_s must be > 0, got {self.episode_length_s}")
         check_amplitude_scale(self.amplitude_scale)
