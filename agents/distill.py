@@ -126,7 +126,8 @@ class DistillRun:
             collectors.append(Collector(env, TensorDictSequential(self.student.acting, companion),
                                         frames_per_batch=half, total_frames=total_frames // 2,
                                         exploration_type=ExplorationType.DETERMINISTIC,
-                                        auto_register_policy_transforms=False))
+                                        auto_register_policy_transforms=False,
+                                        return_same_td=True))  # MixedCollector copies out
             self.envs[mode], self.teachers[mode] = env, teacher
         teacher_keys = [(TEACHER, name) for name in self.teachers["root"].nets]
         keys = [("upper", "observation"), ("lower", "observation"), MEMORY, MEMORY_VALID,
