@@ -6,7 +6,8 @@ averaged over the frames a robot is still up, then over robots. Root mode:
 E_root_lin_vel = ||v_cmd,xy - v_xy|| in the heading frame (m/s), E_root_ang_vel = |yaw-rate error|
 (rad/s), E_upper_j = mean |q_ref - q| over upper joints (rad). Pose mode adds the root velocity,
 height, roll, pitch and yaw errors and E_lower_j. ``survival`` is the fraction of robots that did
-not fall before ``seconds``.
+not fall before ``seconds``; ``mean_return`` the shared reward summed over each robot's episode (up
+to and including the step it fell on), averaged over robots.
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ def evaluate(cfg: TrainConfig, actor: Optional[Callable[[TensorDictBase], Tensor
     task = env.base_env.task
     names = ROOT_METRICS if task.config.mode == "root" else POSE_METRICS
     sums = {k: np.zeros(episodes) for k in names}
-    frames = np.zeros(episodes)
+    frames, returns = np.zeros(episodes), np.zeros(episodes)
     alive = np.ones(episodes, dtype=bool)
     action_shape = {g: env.full_action_spec[g, "action"].shape for g in ("upper", "lower")}
     td = env.reset()
@@ -72,6 +73,7 @@ def evaluate(cfg: TrainConfig, actor: Optional[Callable[[TensorDictBase], Tensor
             else:
                 td = actor(td)
             td = env.step(td)
+            returns += np.where(alive, task.reward, 0.0)
             alive &= ~task.terminated
             for k, v in frame_errors(task).items():
                 sums[k] += np.where(alive, v, 0.0)
@@ -84,6 +86,7 @@ def evaluate(cfg: TrainConfig, actor: Optional[Callable[[TensorDictBase], Tensor
     result = {k: float((sums[k][up] / frames[up]).mean()) if up.any() else float("nan") for k in names}
     result["survival"] = float(alive.mean())
     result["mean_survival_s"] = float(frames.mean() * task.dt)
+    result["mean_return"] = float(returns.mean())
     return result
 
 

@@ -38,10 +38,10 @@ def learning_curve(metrics_csv: str | Path, out: str | Path, dt: float,
         ax.set_xlabel("frames")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    if baseline is not None and "mean_survival_s" in baseline:
-        axes[1].axhline(baseline["mean_survival_s"], color="gray", ls="--",
-                        label="zero-action policy (eval)")
-    axes[1].legend(loc="lower right", fontsize=8)
+    for ax, key in ((axes[0], "mean_return"), (axes[1], "mean_survival_s")):
+        if baseline is not None and key in baseline:
+            ax.axhline(baseline[key], color="gray", ls="--", label="zero-action policy (eval)")
+        ax.legend(loc="lower right", fontsize=8)
     fig.suptitle(title or Path(metrics_csv).parent.name)
     fig.tight_layout()
     out = Path(out)

@@ -67,7 +67,8 @@ def summarise(run_dir: Path, command: list[str]) -> str:
         f"{final_len:.0f} steps of 20 ms; final mean return {final_ret:.1f}.",
         "",
         "Evaluation after training: 32 robots, one 10 s episode each, deterministic actions, same "
-        "worlds and seed for both policies. E_* are mean errors over the frames a robot is up.",
+        "worlds and seed for both policies. E_* are mean errors over the frames a robot is up; "
+        "mean_return is the shared reward summed over each robot's episode.",
         "",
         *table,
         "",

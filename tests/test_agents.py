@@ -316,6 +316,29 @@ def test_zero_action_evaluation_is_deterministic_and_bounded():
     assert set(ROOT_METRICS) <= set(a)
     assert 0.0 <= a["survival"] <= 1.0 and 0.0 < a["mean_survival_s"] <= 1.0
     assert all(np.isfinite(a[k]) and a[k] >= 0 for k in ROOT_METRICS)
+    assert np.isfinite(a["mean_return"]) and a["mean_return"] != 0.0
+
+
+def test_evaluation_return_sums_the_reward_until_the_fall(monkeypatch):
+    """mean_return = the task's shared reward summed per robot while it is up (the step it falls
+    on included), whatever the per-step numbers are."""
+    from jaeger_marl.task.core import WbcTask
+
+    seen = []
+    step = WbcTask.step
+
+    def recording_step(task, *args, **kwargs):
+        out = step(task, *args, **kwargs)
+        seen.append((task.reward.copy(), task.terminated.copy()))
+        return out
+
+    monkeypatch.setattr(WbcTask, "step", recording_step)
+    result = evaluate(tiny_config(), None, episodes=3, seconds=1.0, seed=7)
+    alive, expected = np.ones(3, dtype=bool), np.zeros(3)
+    for reward, terminated in seen:
+        expected += np.where(alive, reward, 0.0)
+        alive &= ~terminated
+    assert result["mean_return"] == pytest.approx(expected.mean())
 
 
 def test_cli_train_eval_play(tmp_path, capsys):
