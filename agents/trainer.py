@@ -121,8 +121,8 @@ class MappoRun:
         for module in (*self.policy.modules().values(), *self.companions.values()):
             module.to(cfg.run.device)
         # return_same_td: every hook is done with a batch before the next one is collected into
-        # the same buffers, so the collector's defensive copy of each batch (~90 MB at N = 64,
-        # 3 % of a training iteration on CPU) is skipped.
+        # the same buffers, so the collector's defensive copy of each batch (~90 MB at N = 64)
+        # is skipped.
         self.collector = Collector(self.env, TensorDictSequential(self.policy.acting, *self.companions.values()),
                                    frames_per_batch=ppo.frames_per_batch, total_frames=cfg.run.total_frames,
                                    device=cfg.run.device, auto_register_policy_transforms=False,

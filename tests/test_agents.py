@@ -333,11 +333,12 @@ def test_evaluation_return_sums_the_reward_until_the_fall(monkeypatch):
         return out
 
     monkeypatch.setattr(WbcTask, "step", recording_step)
-    result = evaluate(tiny_config(), None, episodes=3, seconds=1.0, seed=7)
+    result = evaluate(tiny_config(), None, episodes=3, seconds=3.0, seed=7)
     alive, expected = np.ones(3, dtype=bool), np.zeros(3)
     for reward, terminated in seen:
         expected += np.where(alive, reward, 0.0)
         alive &= ~terminated
+    assert not alive.all()  # zero actions fall within 3 s: the cut-off at the fall is exercised
     assert result["mean_return"] == pytest.approx(expected.mean())
 
 
