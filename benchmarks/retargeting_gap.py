@@ -26,7 +26,6 @@ import torch
 from jaeger_marl.motion.features import pose_features
 from jaeger_marl.motion.ik import IKConfig
 from jaeger_marl.motion.mlp import MLPRetargeter, default_weights_path
-from jaeger_marl.motion.poses import MjPoser
 from jaeger_marl.motion.retarget import IKMethod, Retargeter
 from jaeger_marl.motion.sources.omomo import fetch_omomo, load_omomo
 from jaeger_marl.motion.sources.procedural import procedural_motion
@@ -36,11 +35,11 @@ HERE = Path(__file__).resolve().parent
 AXES = "xyz"
 
 
-def keypoint_errors(robot, method, motion) -> tuple[np.ndarray, object]:
+def keypoint_errors(retargeter: Retargeter, motion) -> tuple[np.ndarray, object]:
     """(K,) mean error per keypoint over the clip, and the retargeted clip."""
-    (rc,) = Retargeter(robot, method, human_criteria=None, robot_criteria=None).retarget(motion)
+    (rc,) = retargeter.retarget(motion)
     c = rc.clip
-    points = MjPoser(robot).keypoints(rc.keypoints, c.root_pos, c.root_quat, c.dof_pos)
+    points = retargeter.poser.keypoints(rc.keypoints, c.root_pos, c.root_quat, c.dof_pos)
     return np.linalg.norm(points - rc.targets, axis=-1).mean(axis=0), rc
 
 
@@ -55,11 +54,12 @@ def input_coverage(mlp: MLPRetargeter, rc) -> dict:
 def robot_section(name: str, clips: dict, iterations: int) -> list[str]:
     robot = get_robot(name)
     mlp = MLPRetargeter.load(default_weights_path(name))
-    ik = IKMethod(robot, config=IKConfig(iterations=iterations))
+    with_ik, with_mlp = (Retargeter(robot, method, human_criteria=None, robot_criteria=None)
+                        for method in (IKMethod(robot, config=IKConfig(iterations=iterations)), mlp))
     errors, coverage, kps = {}, {}, None
     for label, motion in clips.items():
-        errors[label, "IK"], _ = keypoint_errors(robot, ik, motion)
-        errors[label, "MLP"], rc = keypoint_errors(robot, mlp, motion)
+        errors[label, "IK"], _ = keypoint_errors(with_ik, motion)
+        errors[label, "MLP"], rc = keypoint_errors(with_mlp, motion)
         coverage[label], kps = input_coverage(mlp, rc), [k.name for k in rc.keypoints]
         print(f"[{name}] {label}: IK {errors[label, 'IK'].mean():.4f} m, MLP {errors[label, 'MLP'].mean():.4f} m",
               flush=True)
