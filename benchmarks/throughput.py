@@ -229,16 +229,19 @@ def task_options(setup: Setup) -> dict:
     return {"randomization": "paper" if c.randomize else "off", "nthread": c.threads}
 
 
-def torchrl_env_step(setup: Setup) -> Stepper:
-    """The native batched TorchRL env: set both groups' actions, ``step_and_maybe_reset``."""
+def torchrl_env_step(setup: Setup, transformed: bool = False) -> Stepper:
+    """The native batched TorchRL env: set both groups' actions, ``step_and_maybe_reset``;
+    ``transformed``: inside a ``TransformedEnv`` with no transform (TorchRL's generic path)."""
     import torch
+    from torchrl.envs import TransformedEnv
 
     from jaeger_marl.envs.torchrl_env import HumanoidWbcTorchEnv
 
     c, actions = setup.cell, action_bank(setup)
-    env = HumanoidWbcTorchEnv(c.robot, "root", c.worlds, seed=setup.seed, **task_options(setup))
+    base = HumanoidWbcTorchEnv(c.robot, "root", c.worlds, seed=setup.seed, **task_options(setup))
+    env = TransformedEnv(base) if transformed else base
     bank = {g: torch.as_tensor(actions[:, :, idx], dtype=torch.float32).unsqueeze(2)
-            for g, idx in env.groups.items()}
+            for g, idx in base.groups.items()}
     state = {"td": env.reset(), "steps": 0}
 
     def step() -> int:
@@ -324,6 +327,10 @@ ROW_KINDS: list[RowKind] = [
             "`HumanoidWbcTorchEnv` (root mode, same robot, N, threads, randomisation): actions from "
             "the same random targets, `step_and_maybe_reset` (observations, rewards, partial "
             "resets, tensordicts); compare with the BatchSim row of the cell", worlds=(64, 256)),
+    RowKind("TorchRL env in a TransformedEnv", lambda setup: torchrl_env_step(setup, transformed=True),
+            "the TorchRL env row's env inside `TransformedEnv(env)` (no transform): the wrapper runs "
+            "TorchRL's generic `step_and_maybe_reset` (a masked merge of every leaf at partial "
+            "resets), not the env's own", worlds=(64,)),
     RowKind("PettingZoo env", pettingzoo_env_step,
             "`humanoid_wbc_v0.parallel_env` (root mode, one world): an action dict per step, "
             "`reset()` when the episode ends; compare with the BatchSim row at N = 1", worlds=(1,)),

@@ -33,7 +33,7 @@ class HumanoidWbcGymEnv(gymnasium.Env):
 
     def _info(self) -> dict:
         t = self.task
-        info = {f"reward/{name}": float(v[0]) for name, v in t.reward_terms.items()}
+        info = dict(zip((f"reward/{name}" for name in t.reward_terms), t.world_reward_values(0)))
         info["diverged"] = float(t.sim.diverged[0])
         info["state"] = t.state[0].copy()
         return info
@@ -43,7 +43,7 @@ class HumanoidWbcGymEnv(gymnasium.Env):
         if seed is not None:
             self.task.seed(seed)
         self.task.reset()
-        return self.task.lower_obs[0].copy(), self._info()
+        return self.task.world_window(self.task.config.lower_history, 0), self._info()
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64)
@@ -53,7 +53,7 @@ class HumanoidWbcGymEnv(gymnasium.Env):
             raise ValueError("action: contains NaN or inf")
         t = self.task
         t.step(action[None])
-        return (t.lower_obs[0].copy(), float(t.reward[0]), bool(t.terminated[0]),
+        return (t.world_window(t.config.lower_history, 0), float(t.reward[0]), bool(t.terminated[0]),
                 bool(t.truncated[0]), self._info())
 
     def render(self):

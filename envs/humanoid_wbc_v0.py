@@ -19,9 +19,11 @@ import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from jaeger_marl.robots.robot import as_slice
 from jaeger_marl.task import TaskConfig, WbcTask
 
 AGENTS = ("upper", "lower")
+_AGENT_SET = frozenset(AGENTS)
 
 
 class HumanoidWbcParallelEnv(ParallelEnv):
@@ -41,7 +43,8 @@ class HumanoidWbcParallelEnv(ParallelEnv):
         self.joint_names = r.joint_names
         self.groups = {"upper": r.upper_idx, "lower": r.lower_idx}
         self.default_pose = r.default_pose
-        history = {"upper": self.task.config.upper_history, "lower": self.task.config.lower_history}
+        self._history = history = {"upper": self.task.config.upper_history,
+                                   "lower": self.task.config.lower_history}
         d = self.task.obs_dim
         self.observation_spaces = {
             a: gymnasium.spaces.Box(-np.inf, np.inf, (history[a] * d,), np.float32) for a in AGENTS}
@@ -51,6 +54,9 @@ class HumanoidWbcParallelEnv(ParallelEnv):
             for a in AGENTS}
         self.state_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.state_dim,), np.float32)
         self._actions = np.zeros((1, r.num_dof))
+        # (agent, its joints, its action shape); a contiguous joint group is a slice (no gather)
+        self._action_layout = [(a, as_slice(self.groups[a]), self.action_spaces[a].shape) for a in AGENTS]
+        self._info_names = [f"reward/{name}" for name in self.task.reward_terms]
         self._view = None  # a WorldRenderer or WorldViewer, made on first render()
 
     # The same space object on every call (PettingZoo's API test checks identity).
@@ -66,11 +72,11 @@ class HumanoidWbcParallelEnv(ParallelEnv):
         return self.task.sim.models[0]
 
     def _observations(self) -> dict[str, np.ndarray]:
-        return {"upper": self.task.upper_obs[0].copy(), "lower": self.task.lower_obs[0].copy()}
+        return {agent: self.task.world_window(steps, 0) for agent, steps in self._history.items()}
 
     def _info(self) -> dict[str, float]:
         t = self.task
-        info = {f"reward/{name}": float(v[0]) for name, v in t.reward_terms.items()}
+        info = dict(zip(self._info_names, t.world_reward_values(0)))
         info.update(diverged=float(t.sim.diverged[0]), episode_step=float(t.steps[0]))
         return info
 
@@ -86,21 +92,23 @@ class HumanoidWbcParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        unknown = sorted(set(actions) - set(AGENTS))
-        if unknown:
-            raise ValueError(f"actions: unknown agent(s) {unknown}; agents are {list(AGENTS)}")
-        for agent in AGENTS:
-            if agent not in actions:
-                raise ValueError(f"actions: missing action for agent {agent!r}")
-            action = np.asarray(actions[agent], dtype=np.float64)
-            expected = self.action_spaces[agent].shape
-            if action.shape != expected:
-                raise ValueError(f"actions[{agent!r}]: expected shape {expected}, got {action.shape}")
-            if not np.isfinite(action).all():
-                raise ValueError(f"actions[{agent!r}]: contains NaN or inf")
-            self._actions[0, self.groups[agent]] = action
+        if actions.keys() != _AGENT_SET:
+            unknown = sorted(actions.keys() - _AGENT_SET)
+            if unknown:
+                raise ValueError(f"actions: unknown agent(s) {unknown}; agents are {list(AGENTS)}")
+            missing = [a for a in AGENTS if a not in actions]
+            raise ValueError(f"actions: missing action for agent {missing[0]!r}")
+        for agent, joints, shape in self._action_layout:
+            action = actions[agent]
+            if np.shape(action) != shape:
+                raise ValueError(f"actions[{agent!r}]: expected shape {shape}, got {np.shape(action)}")
+            self._actions[0, joints] = action
         t = self.task
-        t.step(self._actions)
+        try:
+            t.step(self._actions)
+        except ValueError:  # NaN or inf (the shape is ours); the task changed nothing: name the agent
+            bad = [a for a in AGENTS if not np.isfinite(self._actions[0, self.groups[a]]).all()]
+            raise ValueError(f"actions[{bad[0]!r}]: contains NaN or inf") from None
         reward, term, trunc = float(t.reward[0]), bool(t.terminated[0]), bool(t.truncated[0])
         obs, info = self._observations(), self._info()
         agents = self.agents
@@ -108,8 +116,8 @@ class HumanoidWbcParallelEnv(ParallelEnv):
             self.agents = []
         if self.render_mode == "human":
             self.render()
-        return (obs, {a: reward for a in agents}, {a: term for a in agents},
-                {a: trunc for a in agents}, {a: dict(info) for a in agents})
+        return (obs, dict.fromkeys(agents, reward), dict.fromkeys(agents, term),
+                dict.fromkeys(agents, trunc), {a: dict(info) for a in agents})
 
     def state(self) -> np.ndarray:
         return self.task.state[0].copy()

@@ -22,6 +22,7 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
 
 import numpy as np
 
+from jaeger_marl.robots.robot import as_slice
 from jaeger_marl.task import TaskConfig, WbcTask
 
 GROUPS = ("upper", "lower")
@@ -37,7 +38,17 @@ class HumanoidWbcTorchEnv(EnvBase):
         r = self.task.robot
         self.groups = {"upper": r.upper_idx, "lower": r.lower_idx}
         self._actions = np.zeros((num_worlds, r.num_dof))
+        self._info_names = self._info_keys()
+        # (group, its joints, its action shape); a consecutive joint group is a slice (no gather)
+        self._action_layout = [(g, as_slice(idx), torch.Size((num_worlds, 1, idx.size)))
+                               for g, idx in self.groups.items()]
+        # Staging for the per-world scalars: info values then the reward (float32), and the
+        # done / terminated / truncated flags.
+        self._scalars = np.zeros((len(self._info_names) + 1, num_worlds), dtype=np.float32)
+        self._flags = np.zeros((3, num_worlds), dtype=bool)
         self._make_specs()
+        # What a reset output holds: every observation and done key
+        self._produced = {*self.full_observation_spec.keys(True, True), *self.full_done_spec.keys(True, True)}
 
     def _make_specs(self) -> None:
         t, n = self.task, self.num_worlds
@@ -66,36 +77,40 @@ class HumanoidWbcTorchEnv(EnvBase):
     def _info_keys(self) -> list[str]:
         return [*self.task.reward_terms, "episode_return", "episode_length", "diverged"]
 
-    def _info(self) -> dict[str, np.ndarray]:
-        """Per world: each reward term's weighted value, and the episode's return and length so far."""
-        t = self.task
-        return {**t.reward_terms, "episode_return": t.episode_return, "episode_length": t.steps,
-                "diverged": t.sim.diverged}
-
     @property
     def num_worlds(self) -> int:
         return self.task.num_worlds
 
     def _tensor(self, array: np.ndarray) -> torch.Tensor:
-        # A copy: the task reuses its buffers, and collectors keep what we return.
-        return torch.tensor(array, device=self.device)
+        """A copy, since the task reuses its buffers and collectors keep what we return. numpy
+        makes it: torch's copy of a large array wakes its thread pool, whose threads then spin on
+        the cores MuJoCo's pool is stepping on (measured: 1.6x slower steps at 2 threads)."""
+        out = torch.from_numpy(np.array(array))
+        return out if self.device.type == "cpu" else out.to(self.device)
 
     def _output(self, with_reward: bool) -> TensorDictBase:
+        """Every world's observations, flags, reward and infos. Per-world scalars are gathered into
+        two arrays and copied once each, the leaves being views of them: a step's fixed cost is
+        per leaf, and there are 30 of them."""
         t, n = self.task, self.num_worlds
-        terminated = self._tensor(t.terminated).unsqueeze(-1)
-        truncated = self._tensor(t.truncated).unsqueeze(-1)
-        done = terminated | truncated
-        out = {"state": self._tensor(t.state),
-               "info": {name: self._tensor(v).float() for name, v in self._info().items()},
+        scalars = self._scalars
+        scalars[:-4] = t.reward_term_values()
+        scalars[-4], scalars[-3] = t.episode_return, t.steps
+        scalars[-2], scalars[-1] = t.sim.diverged, t.reward
+        flags = self._flags
+        np.logical_or(t.terminated, t.truncated, out=flags[0])
+        flags[1], flags[2] = t.terminated, t.truncated
+        *info_values, reward = self._tensor(scalars).unbind(0)
+        done, terminated, truncated = (f.unsqueeze(-1) for f in self._tensor(flags).unbind(0))
+        out = {"state": self._tensor(t.state), "info": dict(zip(self._info_names, info_values)),
                "done": done, "terminated": terminated, "truncated": truncated}
-        reward = self._tensor(t.reward).float().view(n, 1, 1) if with_reward else None
         windows = {"upper": t.upper_obs, "lower": t.lower_obs}
         for g in GROUPS:
             group = {"observation": self._tensor(windows[g]).unsqueeze(1),
                      "done": done.unsqueeze(1), "terminated": terminated.unsqueeze(1),
                      "truncated": truncated.unsqueeze(1)}
             if with_reward:
-                group["reward"] = reward
+                group["reward"] = reward.view(n, 1, 1)
             out[g] = TensorDict(group, batch_size=(n, 1), device=self.device)
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
@@ -108,19 +123,43 @@ class HumanoidWbcTorchEnv(EnvBase):
         return self._output(with_reward=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        for g in GROUPS:
+        for g, joints, expected in self._action_layout:
             action = tensordict.get((g, "action"), None)
-            expected = (self.num_worlds, 1, self.groups[g].size)
             if action is None:
                 raise ValueError(f"missing ({g!r}, 'action') in the input tensordict")
-            if tuple(action.shape) != expected:
-                raise ValueError(f"({g!r}, 'action'): expected shape {expected}, got {tuple(action.shape)}")
-            values = action.reshape(self.num_worlds, -1).detach().cpu().numpy()
-            if not np.isfinite(values).all():
-                raise ValueError(f"({g!r}, 'action'): contains NaN or inf")
-            self._actions[:, self.groups[g]] = values
-        self.task.step(self._actions)
+            if action.shape != expected:
+                raise ValueError(f"({g!r}, 'action'): expected shape {tuple(expected)}, "
+                                 f"got {tuple(action.shape)}")
+            self._actions[:, joints] = action.reshape(self.num_worlds, -1).detach().cpu().numpy()
+        try:
+            self.task.step(self._actions)
+        except ValueError:  # NaN or inf (the shape is ours); the task changed nothing: name the group
+            bad = [g for g in GROUPS if not np.isfinite(self._actions[:, self.groups[g]]).all()]
+            raise ValueError(f"({bad[0]!r}, 'action'): contains NaN or inf") from None
         return self._output(with_reward=True)
+
+    def _step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        """EnvBase's contract (step, step_mdp, reset of the finished worlds) without its generic
+        partial-reset merge. That merge masks every leaf of the carried tensordict against a reset
+        output; here the finished worlds are known and every output covers all worlds, so the
+        reset is one update with fresh values. Keys the env does not produce are zeroed in the
+        finished worlds, as the generic merge does."""
+        if "_step" in tensordict.keys() or "next" in tensordict.keys():
+            tensordict = self.step(tensordict)  # partial or overridden steps: the generic path
+        else:  # our step output is complete (every done key, reward shapes): no completion pass
+            tensordict.set("next", self._step(tensordict))
+        tensordict_ = self._step_mdp(tensordict)
+        if self._post_step_mdp_hooks is not None:
+            tensordict, tensordict_ = self._post_step_mdp_hooks(tensordict, tensordict_)
+        finished = tensordict_.get("done").reshape(self.num_worlds)
+        if finished.any():
+            self.task.reset(np.flatnonzero(finished.cpu().numpy()))
+            fresh = self._output(with_reward=False)
+            for key, value in tensordict_.items(True, True):
+                if key not in self._produced:
+                    tensordict_.set(key, value.masked_fill(finished.view(-1, *[1] * (value.ndim - 1)), 0))
+            tensordict_.update(fresh)
+        return tensordict, tensordict_
 
     def _set_seed(self, seed: Optional[int]) -> None:
         self.task.seed(seed)

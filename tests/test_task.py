@@ -288,6 +288,76 @@ def test_reward_is_the_sum_of_its_terms(tasks, mode):
     assert task.reward_terms["upper_dof_pos"].max() <= WEIGHTS["upper_dof_pos"] * task.dt
 
 
+def documented_terms(task: WbcTask) -> dict[str, np.ndarray]:
+    """Every term as rewards.py's docstring states it (before weight x dt), in numpy from the
+    task's and the simulator's arrays: an oracle for the compiled kernel."""
+    sim, cfg, r = task.sim, task.config, task.robot
+    up, lo = r.upper_idx, r.lower_idx
+    q, f = sim.joint_pos, sim.foot_force
+    tracking = lambda idx: np.exp(-4 * np.abs(task.ref_dof[:, idx] - q[:, idx]).mean(axis=1))
+    rate = lambda idx: np.square(task.actions[:, idx] - task.prev_actions[:, idx]).sum(axis=1)
+    moving = np.linalg.norm(task.command[:, :2], axis=1) > 0.1
+    excess = np.maximum(np.linalg.norm(f, axis=2) - cfg.max_contact_force * task.weight, 0.0)
+    return {
+        "upper_dof_pos": tracking(up), "lower_dof_pos": tracking(lo),
+        "feet_height": np.exp(-10 * np.abs(task.ref_feet_height - sim.foot_pos[:, :, 2])).mean(axis=1),
+        "linear_velocity": np.exp(-4 * np.linalg.norm(task.command[:, :2] - task.base_lin_vel_heading,
+                                                      axis=1)),
+        "angular_velocity": np.exp(-4 * np.abs(task.command[:, 2] - sim.base_ang_vel[:, 2])),
+        "roll_pitch": np.exp(-4 * np.abs(task.ref_roll_pitch - task.base_rpy[:, :2]).mean(axis=1)),
+        "torque_limits": (np.abs(sim.torque) > cfg.soft_limit * r.torque_limit).sum(axis=1),
+        "dof_pos_limits": ((q < task.soft_range[:, 0]) | (q > task.soft_range[:, 1])).sum(axis=1),
+        "dof_vel_limits": (np.abs(sim.joint_vel) > cfg.soft_limit * r.velocity_limit).sum(axis=1),
+        "dof_acc": np.square(sim.joint_acc).sum(axis=1),
+        "lower_action_rate": rate(lo), "upper_action_rate": rate(up),
+        "action_smoothness": np.square(task.actions - 2 * task.prev_actions
+                                       + task.prev_prev_actions).sum(axis=1),
+        "torque": np.square(sim.torque).sum(axis=1),
+        "feet_air_time": moving * ((task.air_time_at_touchdown - cfg.air_time_target)
+                                   * task.first_contact).sum(axis=1),
+        "feet_contact_force": np.square(excess / task.weight).sum(axis=1),
+        "stumble": (np.linalg.norm(f[:, :, :2], axis=2) > 5 * np.abs(f[:, :, 2])).any(axis=1),
+        "orientation": np.square(task.projected_gravity[:, :2]).sum(axis=1),
+        "alive": ~task.terminated,
+        "termination": task.terminated & ~sim.diverged,
+    }
+
+
+@pytest.mark.parametrize("mode", ["root", "pose"])
+def test_reward_terms_match_their_documented_formulas(tasks, mode):
+    every_term_on = {"alive": 1.0, "termination": -1.0}
+    task = tasks(n=4, mode=mode, reward_weights=every_term_on, randomization="paper")
+    rng = np.random.default_rng(3)
+    seen_contact = seen_events = 0
+    for _ in range(40):
+        task.step(random_actions(task, rng, scale=1.0))
+        expected = documented_terms(task)
+        for term in task.terms:
+            want = term.weight * task.dt * np.where(task.sim.diverged, 0.0, expected[term.name])
+            np.testing.assert_allclose(task.reward_terms[term.name], want, rtol=1e-9, atol=1e-12,
+                                       err_msg=term.name)
+        seen_contact += task.first_contact.sum()
+        seen_events += sum(expected[name].sum() for name in ("torque_limits", "dof_pos_limits",
+                                                             "dof_vel_limits", "stumble"))
+        finished = np.flatnonzero(task.terminated | task.truncated)
+        task.reset(finished)
+    assert seen_contact and seen_events  # the count and event terms were exercised, not all zero
+
+
+def test_base_orientation_terms_match_the_rotation_helpers(tasks):
+    from jaeger_marl.math import projected_gravity, quat_to_rpy
+
+    task = tasks(n=3)
+    rollout(task, 20, scale=1.0)
+    q = task.sim.base_quat
+    np.testing.assert_allclose(task.base_rpy, quat_to_rpy(q), atol=1e-12)
+    np.testing.assert_allclose(task.projected_gravity, projected_gravity(q), atol=1e-12)
+    yaw, v = task.base_rpy[:, 2], task.sim.base_lin_vel_world
+    heading = np.stack([np.cos(yaw) * v[:, 0] + np.sin(yaw) * v[:, 1],
+                        -np.sin(yaw) * v[:, 0] + np.cos(yaw) * v[:, 1]], axis=1)
+    np.testing.assert_allclose(task.base_lin_vel_heading, heading, atol=1e-12)
+
+
 def test_mode_specific_reward_terms(tasks):
     root, pose = tasks(mode="root"), tasks(mode="pose")
     assert "feet_air_time" in root.reward_terms and "lower_dof_pos" not in root.reward_terms

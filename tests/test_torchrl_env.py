@@ -174,6 +174,33 @@ def test_partial_reset_only_resets_flagged_worlds(envs):
     torch.testing.assert_close(rows[[1, 3], :14], first[:, None].expand(2, 14, -1), rtol=0, atol=0)
 
 
+def test_step_and_maybe_reset_matches_torchrl_generic_path(envs):
+    """The env's own step_and_maybe_reset gives what EnvBase's generic one gives, resets included,
+    with a key the env does not produce zeroed in the finished worlds by both."""
+    from torchrl.envs import EnvBase
+
+    fast, generic = envs(num_worlds=6, seed=2), envs(num_worlds=6, seed=2)
+    td_fast, td_generic = fast.reset(), generic.reset()
+    rng = np.random.default_rng(0)
+    resets = 0
+    for _ in range(80):
+        actions = {g: torch.as_tensor(rng.uniform(-1, 1, (6, 1, fast.groups[g].size)),
+                                      dtype=torch.float32) for g in GROUPS}
+        for td in (td_fast, td_generic):
+            td.update({(g, "action"): a for g, a in actions.items()})
+            td.set("carried", torch.ones(6, 2))
+        out_fast, td_fast = fast.step_and_maybe_reset(td_fast)
+        out_generic, td_generic = EnvBase._step_and_maybe_reset(generic, td_generic)
+        assert set(out_fast.keys(True, True)) == set(out_generic.keys(True, True))
+        assert (out_fast == out_generic).all()
+        assert set(td_fast.keys(True, True)) == set(td_generic.keys(True, True))
+        assert (td_fast == td_generic).all()
+        finished = out_fast["next", "done"].squeeze(-1)
+        resets += int(finished.sum())
+        assert (td_fast["carried"][finished] == 0).all() and (td_fast["carried"][~finished] == 1).all()
+    assert resets >= 3
+
+
 def test_reset_without_mask_resets_everything(envs):
     env = envs(num_worlds=3, seed=4)
     td = env.reset()

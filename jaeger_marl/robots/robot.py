@@ -93,3 +93,12 @@ class Robot:
     def __repr__(self) -> str:
         return (f"Robot({self.name!r}, dof={self.num_dof}, upper={len(self.upper)}, "
                 f"lower={len(self.lower)}, dt={self.sim_dt}x{self.decimation})")
+
+
+def as_slice(indices: np.ndarray) -> slice | np.ndarray:
+    """``indices`` as a slice when they are consecutive (so indexing with them copies no gather
+    index), else unchanged. The H1 and H1-2 joint groups are consecutive."""
+    start = int(indices[0]) if indices.size else 0
+    if np.array_equal(indices, np.arange(start, start + indices.size)):
+        return slice(start, start + indices.size)
+    return indices

@@ -17,6 +17,9 @@ Per-step observation (the paper's appendix table), in this order::
 H1: 87 values, H1-2: 95. The lower agent sees the last ``lower_history`` steps, the upper agent the
 last ``upper_history`` (oldest first, flattened), both cut from one ring buffer written twice so
 every window is a zero-copy view.
+
+The per-step work after the physics runs in the compiled kernels of :mod:`.kernels` and
+:mod:`.rewards`, over arrays bound to them once at construction.
 """
 
 from __future__ import annotations
@@ -27,14 +30,14 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .. import snapshot
-from ..math import projected_gravity, quat_to_rpy
 from ..robots import Robot, get_robot
 from ..sim import BatchSim
+from . import kernels
 from .config import TaskConfig, check_amplitude_scale
 from .kinematics import SoleKinematics
 from .motion_library import MotionLibrary
 from .procedural import procedural_library
-from .rewards import active_terms
+from .rewards import REWARD_NAMES, active_terms
 
 
 CLOCK_TOLERANCE = 1e-9  # s; far above the rounding of summed policy steps, far below a step
@@ -99,10 +102,59 @@ class WbcTask:
         self._last_contact = np.zeros((n, 2), dtype=bool)
         self.reward = np.zeros(n)
         self.episode_return = np.zeros(n)  # undiscounted sum of the shared reward so far
-        self.reward_terms = {t.name: np.zeros(n) for t in self.terms}
+        # One row per term of the table; the active ones are exposed by name (row views).
+        self._term_values = np.zeros((len(REWARD_NAMES), n))
+        self._term_scale = np.zeros(len(REWARD_NAMES))
+        for term in self.terms:
+            self._term_scale[REWARD_NAMES.index(term.name)] = term.weight * self.dt
+        self._active_rows = np.array([REWARD_NAMES.index(t.name) for t in self.terms], dtype=np.int64)
         self.terminated = np.zeros(n, dtype=bool)
         self.truncated = np.zeros(n, dtype=bool)
+        self.base_rpy = np.zeros((n, 3))
+        self.projected_gravity = np.zeros((n, 3))
+        self.base_lin_vel_heading = np.zeros((n, 2))
+        self._targets = np.zeros((n, d))
+        self._resample_every = max(1, int(round(cfg.command_resample_s / self.dt)))
+        self._due = np.zeros(n, dtype=bool)
+        self._ended = np.zeros(n, dtype=bool)
+        self._bind_views()
         self.reset()
+
+    def _bind_views(self) -> None:
+        """``reward_terms`` (rows of the term values) and the kernels' arrays: views and buffers
+        that are only ever updated in place. Rebuilt after unpickling, whose copies are detached."""
+        sim, cfg, r, lib = self.sim, self.config, self.robot, self.library
+        self.reward_terms = {t.name: self._term_values[row] for t, row in zip(self.terms, self._active_rows)}
+        simulator = {name: getattr(sim, name) for name in (
+            "base_pos", "base_quat", "base_lin_vel_world", "base_lin_vel", "base_ang_vel", "joint_pos",
+            "joint_vel", "joint_acc", "torque", "foot_pos", "foot_force", "foot_contact", "diverged",
+            "friction", "mass_scale", "base_com_offset", "kp_scale", "kd_scale", "delay_substeps")}
+        task = {name: getattr(self, name) for name in (
+            "clip", "clip_time", "gait_phase", "steps", "command", "ref_dof", "ref_roll_pitch",
+            "ref_feet_height", "actions", "prev_actions", "prev_prev_actions", "air_time",
+            "air_time_at_touchdown", "first_contact", "base_rpy", "projected_gravity",
+            "base_lin_vel_heading", "step_obs", "state", "terminated", "truncated", "reward",
+            "episode_return", "soft_range", "action_low", "action_high")}
+        self._arrays = kernels.hold(kernels.TaskArrays(
+            **simulator, **task,
+            default_pose=r.default_pose, upper_idx=r.upper_idx, lower_idx=r.lower_idx,
+            torque_soft_limit=cfg.soft_limit * r.torque_limit,
+            velocity_soft_limit=cfg.soft_limit * r.velocity_limit,
+            clip_start=lib.start, clip_length=lib.length, clip_fps=lib.fps, clip_duration=lib.duration,
+            frame_dof_pos=lib.dof_pos, frame_lin_vel_heading=lib.lin_vel_heading,
+            frame_yaw_rate=lib.yaw_rate, frame_roll_pitch=np.stack([lib.roll, lib.pitch], axis=1),
+            frame_sole_height=self.ref_sole_height,
+            everyone=np.arange(self.num_worlds), last_contact=self._last_contact, due=self._due,
+            ended=self._ended, targets=self._targets,
+            history=self._ring, term_values=self._term_values, term_scale=self._term_scale,
+            pose_mode=cfg.mode == "pose",
+            obs_scales=np.array([cfg.ang_vel_scale, cfg.lin_vel_scale, cfg.dof_pos_scale, cfg.dof_vel_scale]),
+            weight=self.weight, physics_dt=sim.dt, policy_dt=self.dt, action_scale=r.action_scale,
+            gait_period=cfg.gait_period, resample_every=self._resample_every,
+            stance_fraction=cfg.stance_fraction, swing_height=cfg.swing_height,
+            max_roll_pitch=cfg.max_roll_pitch, min_height=cfg.min_base_height * r.base_height,
+            max_steps=self.max_steps, clock_tolerance=CLOCK_TOLERANCE,
+            air_time_target=cfg.air_time_target, max_contact_force=cfg.max_contact_force * self.weight))
 
     # ------------------------------------------------------------------------ setup helpers
     def _load_library(self) -> MotionLibrary:
@@ -151,6 +203,11 @@ class WbcTask:
         end = self._slot + self.history + 1
         return self._ring[:, end - steps:end].reshape(self.num_worlds, steps * self.obs_dim)
 
+    def world_window(self, steps: int, world: int) -> np.ndarray:
+        """A copy of one world's last ``steps`` per-step observations, flattened, oldest first."""
+        end = self._slot + self.history + 1
+        return self._ring[world, end - steps:end].flatten()
+
     @property
     def lower_obs(self) -> np.ndarray:
         return self.window(self.config.lower_history)
@@ -158,6 +215,14 @@ class WbcTask:
     @property
     def upper_obs(self) -> np.ndarray:
         return self.window(self.config.upper_history)
+
+    def reward_term_values(self) -> np.ndarray:
+        """[terms, N] copy of the last step's weighted values, rows in ``reward_terms`` order."""
+        return self._term_values[self._active_rows]
+
+    def world_reward_values(self, world: int) -> list[float]:
+        """The last step's weighted values in one world, in ``reward_terms`` order (for infos)."""
+        return self._term_values[self._active_rows, world].tolist()
 
     # ---------------------------------------------------------------------------------- reset
     def reset(self, worlds: Optional[Sequence[int] | np.ndarray] = None) -> np.ndarray:
@@ -187,19 +252,8 @@ class WbcTask:
             self.clip_time[ids] = 0.0
             self.sim.reset(ids)
             self._sample_commands(ids)
-        self.gait_phase[ids] = 0.0
-        self.steps[ids] = 0
-        self.actions[ids] = self.prev_actions[ids] = self.prev_prev_actions[ids] = 0.0
-        self.air_time[ids] = 0.0
-        self._last_contact[ids] = True
-        self.terminated[ids] = self.truncated[ids] = False
-        self.episode_return[ids] = self.reward[ids] = 0.0
-        for values in self.reward_terms.values():
-            values[ids] = 0.0  # no stale per-term values in the first infos of an episode
-        self._update_references(ids)
-        self._write_observation(ids)
-        # A new episode's history is its first observation repeated (no leak from the last one).
-        self._ring[ids] = self.step_obs[ids, None, :]
+        kernels.after_reset(self._arrays, ids, self.config.amplitude_scale,
+                            self.config.hold_upper_default)
         return ids
 
     def _sample_commands(self, ids: np.ndarray) -> None:
@@ -214,35 +268,6 @@ class WbcTask:
         q0 = self.robot.default_pose
         return q0 + self.config.amplitude_scale * (dof - q0)
 
-    def _update_references(self, ids: np.ndarray) -> None:
-        """Reference joints, roll/pitch, feet heights (and pose-mode commands) at the clip time."""
-        lib, cfg = self.library, self.config
-        clip, time = self.clip[ids], self.clip_time[ids]
-        ref = self._scaled(lib.sample(lib.dof_pos, clip, time))
-        up, lo = self.robot.upper_idx, self.robot.lower_idx
-        if cfg.hold_upper_default:
-            ref[:, up] = self.robot.default_pose[up]
-        if cfg.mode == "pose":
-            self.command[ids, :2] = lib.sample(lib.lin_vel_heading, clip, time)
-            self.command[ids, 2] = lib.sample(lib.yaw_rate, clip, time)
-            self.ref_roll_pitch[ids, 0] = lib.sample(lib.roll, clip, time)
-            self.ref_roll_pitch[ids, 1] = lib.sample(lib.pitch, clip, time)
-            self.ref_feet_height[ids] = lib.sample(self.ref_sole_height, clip, time)
-        else:
-            ref[:, lo] = 0.0
-            self.ref_roll_pitch[ids] = 0.0
-            self.ref_feet_height[ids] = self._gait_feet_height(ids)
-        self.ref_dof[ids] = ref
-
-    def _gait_feet_height(self, ids: np.ndarray) -> np.ndarray:
-        cfg = self.config
-        phase = (self.gait_phase[ids, None] + np.array([0.0, 0.5])) % 1.0
-        swing = (phase - cfg.stance_fraction) / (1.0 - cfg.stance_fraction)
-        height = np.where(swing > 0, cfg.swing_height * np.sin(np.pi * np.clip(swing, 0, 1)), 0.0)
-        standing = np.abs(self.command[ids]).max(axis=1) < 0.1
-        height[standing] = 0.0
-        return height
-
     # ----------------------------------------------------------------------------------- step
     def step(self, actions: np.ndarray) -> None:
         """Apply ``actions`` [N, ndof] (clipped to the action bounds), advance one policy step.
@@ -250,122 +275,33 @@ class WbcTask:
         Afterwards ``reward``, ``reward_terms``, ``terminated``, ``truncated`` and the observation
         views describe the new state; finished worlds are not reset here (the caller decides).
         """
-        n, d = self.num_worlds, self.robot.num_dof
+        n, d, cfg = self.num_worlds, self.robot.num_dof, self.config
         actions = np.asarray(actions, dtype=np.float64)
         if actions.shape != (n, d):
             raise ValueError(f"actions: expected shape {(n, d)}, got {actions.shape}")
-        if not np.isfinite(actions).all():
+        if not kernels.prepare_actions(self._arrays, actions, cfg.hold_upper_default):
             raise ValueError("actions: contains NaN or inf")
-        self.prev_prev_actions[:] = self.prev_actions
-        self.prev_actions[:] = self.actions
-        np.clip(actions, self.action_low, self.action_high, out=self.actions)
-        if self.config.hold_upper_default:
-            self.actions[:, self.robot.upper_idx] = 0.0
-        self.sim.step(self.robot.default_pose + self.robot.action_scale * self.actions)
-
-        self.steps += 1
-        self.clip_time += self.dt
-        self.gait_phase = (self.gait_phase + self.dt / self.config.gait_period) % 1.0
-        everyone = slice(None)  # a slice, not an index array: no gather copies on the hot path
-        self._advance_commands()
-        self._update_references(everyone)
-        self._update_feet()
-        self._write_observation(everyone)
-        self._push_history()
-        self._compute_done()
-        self._compute_reward()
+        self.sim.step(self._targets)
+        if kernels.advance_clocks(self._arrays):
+            self._advance_commands()
+        self._slot = (self._slot + 1) % self.history
+        kernels.after_step(self._arrays, cfg.amplitude_scale, cfg.hold_upper_default, self._slot)
 
     def _advance_commands(self) -> None:
-        lib, cfg = self.library, self.config
-        if cfg.mode == "root":
-            every = int(round(cfg.command_resample_s / self.dt))
-            due = np.flatnonzero(self.steps % every == 0)
-            if due.size:
-                self._sample_commands(due)
-            ended = np.flatnonzero(self.clip_time > lib.duration[self.clip])
-            if ended.size:  # upper-body references continue with a new clip
-                self.clip[ended] = self.rng.integers(len(lib), size=ended.size)
-                self.clip_time[ended] = 0.0
-
-    def _update_feet(self) -> None:
-        contact = self.sim.foot_contact
-        filtered = contact | self._last_contact
-        self.first_contact[:] = (self.air_time > 0.0) & filtered
-        self.air_time += self.dt
-        self.air_time_at_touchdown[:] = self.air_time
-        self.air_time *= ~filtered
-        self._last_contact[:] = contact
-
-    def _write_observation(self, ids: np.ndarray) -> None:
-        """The per-step observation and the critic state for ``ids``."""
-        sim, cfg, r = self.sim, self.config, self.robot
-        d = r.num_dof
-        self.projected_gravity = projected_gravity(sim.base_quat)
-        self.base_rpy = quat_to_rpy(sim.base_quat)
-        yaw = self.base_rpy[:, 2]
-        c, s = np.cos(yaw), np.sin(yaw)
-        v = sim.base_lin_vel_world
-        self.base_lin_vel_heading = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
-        self.feet_height = sim.foot_pos[:, :, 2]
-
-        o = self.step_obs
-        o[ids, 0:3] = sim.base_ang_vel[ids] * cfg.ang_vel_scale
-        o[ids, 3:6] = self.projected_gravity[ids]
-        o[ids, 6:8] = self.command[ids, :2] * cfg.lin_vel_scale
-        o[ids, 8] = self.command[ids, 2] * cfg.ang_vel_scale
-        if cfg.mode == "root":
-            o[ids, 9] = np.sin(2 * np.pi * self.gait_phase[ids])
-            o[ids, 10] = np.cos(2 * np.pi * self.gait_phase[ids])
-        else:
-            o[ids, 9:11] = self.ref_roll_pitch[ids]
-        o[ids, 11:11 + d] = (sim.joint_pos[ids] - r.default_pose) * cfg.dof_pos_scale
-        o[ids, 11 + d:11 + 2 * d] = sim.joint_vel[ids] * cfg.dof_vel_scale
-        o[ids, 11 + 2 * d:11 + 3 * d] = self.actions[ids]
-        o[ids, self.reference_slice] = self.ref_dof[ids]
-
-        st = self.state
-        st[ids, :self.obs_dim] = o[ids]
-        k = self.obs_dim
-        nb = sim.model.nbody - 1
-        for width, value in ((3, sim.base_lin_vel[ids] * cfg.lin_vel_scale),
-                             (1, sim.friction[ids, None]),
-                             (nb, sim.mass_scale[ids]),
-                             (3, sim.base_com_offset[ids]),
-                             (d, sim.kp_scale[ids]),
-                             (d, sim.kd_scale[ids]),
-                             (6, sim.foot_force[ids].reshape(-1, 6) / self.weight),
-                             (1, sim.delay_substeps[ids, None] * sim.dt)):
-            st[ids, k:k + width] = value
-            k += width
-
-    def _push_history(self) -> None:
-        h = self.history
-        self._slot = (self._slot + 1) % h
-        self._ring[:, self._slot] = self.step_obs
-        self._ring[:, self._slot + h] = self.step_obs
-
-    def _compute_reward(self) -> None:
-        self.reward[:] = 0.0
-        for term in self.terms:
-            value = self.reward_terms[term.name]
-            value[:] = term.fn(self)
-            value *= term.weight * self.dt
-            value[self.sim.diverged] = 0.0  # those worlds were reset mid-step: nothing to score
-            self.reward += value
-        self.episode_return += self.reward
-
-    def _compute_done(self) -> None:
-        cfg, sim = self.config, self.sim
-        tilted = (np.abs(self.base_rpy[:, :2]) > cfg.max_roll_pitch).any(axis=1)
-        low = (sim.base_pos[:, 2] - sim.foot_pos[:, :, 2].min(axis=1)
-               < cfg.min_base_height * self.robot.base_height)
-        np.logical_or(tilted | low, sim.diverged, out=self.terminated)
-        self.truncated[:] = (self.steps >= self.max_steps) & ~self.terminated
-        if cfg.mode == "pose":
-            # The clip time is a running sum of dt, so allow for its rounding (0.2 s would
-            # otherwise end after 11 steps of 0.02 s, not 10).
-            clip_over = self.clip_time >= self.library.duration[self.clip] - CLOCK_TOLERANCE
-            self.truncated |= clip_over & ~self.terminated
+        """New commands for the worlds due one; a new upper-body clip where the clip has ended."""
+        due, ended = np.flatnonzero(self._due), np.flatnonzero(self._ended)
+        if due.size:
+            self._sample_commands(due)
+        if ended.size:
+            self.clip[ended] = self.rng.integers(len(self.library), size=ended.size)
+            self.clip_time[ended] = 0.0
 
     def close(self) -> None:
         self.sim.close()
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in ("_arrays", "reward_terms")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)  # the simulator has rebuilt its own views by now
+        self._bind_views()

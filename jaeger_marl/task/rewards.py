@@ -17,149 +17,55 @@ depend on the control rate. Where the paper's expression is ambiguous the legged
 - action smoothness: ||a_t - 2 a_{t-1} + a_{t-2}||^2 over all joints.
 - alive / termination (not in the paper, off by default): 1 while up / 1 at a fall.
 
-Each term's weighted per-step value is kept in ``task.reward_terms[name]`` for logging.
+Each term's weighted per-step value is kept in ``task.reward_terms[name]`` for logging. The
+expressions are :func:`score` below, compiled with numba and run by the task's step kernel
+(``kernels.after_step``: why compiled is explained there).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable
-
 import numpy as np
+from numba import njit
 
 from .config import MODES
-
-if TYPE_CHECKING:
-    from .core import WbcTask
 
 
 @dataclass(frozen=True)
 class RewardTerm:
     name: str
     weight: float
-    fn: Callable[["WbcTask"], np.ndarray]
     modes: tuple[str, ...] = MODES
-
-
-def _exp_mean_abs(err: np.ndarray, scale: float) -> np.ndarray:
-    return np.exp(-scale * np.abs(err).mean(axis=1))
-
-
-def upper_dof_pos(t: "WbcTask") -> np.ndarray:
-    up = t.robot.upper_idx
-    return _exp_mean_abs(t.ref_dof[:, up] - t.sim.joint_pos[:, up], 4.0)
-
-
-def lower_dof_pos(t: "WbcTask") -> np.ndarray:
-    lo = t.robot.lower_idx
-    return _exp_mean_abs(t.ref_dof[:, lo] - t.sim.joint_pos[:, lo], 4.0)
-
-
-def feet_height(t: "WbcTask") -> np.ndarray:
-    return np.exp(-10.0 * np.abs(t.ref_feet_height - t.feet_height)).mean(axis=1)
-
-
-def linear_velocity(t: "WbcTask") -> np.ndarray:
-    return np.exp(-4.0 * np.linalg.norm(t.command[:, :2] - t.base_lin_vel_heading, axis=1))
-
-
-def angular_velocity(t: "WbcTask") -> np.ndarray:
-    return np.exp(-4.0 * np.abs(t.command[:, 2] - t.sim.base_ang_vel[:, 2]))
-
-
-def roll_pitch(t: "WbcTask") -> np.ndarray:
-    return _exp_mean_abs(t.ref_roll_pitch - t.base_rpy[:, :2], 4.0)
-
-
-def torque_limits(t: "WbcTask") -> np.ndarray:
-    return (np.abs(t.sim.torque) > t.config.soft_limit * t.robot.torque_limit).sum(axis=1)
-
-
-def dof_pos_limits(t: "WbcTask") -> np.ndarray:
-    q = t.sim.joint_pos
-    return ((q < t.soft_range[:, 0]) | (q > t.soft_range[:, 1])).sum(axis=1)
-
-
-def dof_vel_limits(t: "WbcTask") -> np.ndarray:
-    return (np.abs(t.sim.joint_vel) > t.config.soft_limit * t.robot.velocity_limit).sum(axis=1)
-
-
-def dof_acc(t: "WbcTask") -> np.ndarray:
-    return np.square(t.sim.joint_acc).sum(axis=1)
-
-
-def lower_action_rate(t: "WbcTask") -> np.ndarray:
-    lo = t.robot.lower_idx
-    return np.square(t.actions[:, lo] - t.prev_actions[:, lo]).sum(axis=1)
-
-
-def upper_action_rate(t: "WbcTask") -> np.ndarray:
-    up = t.robot.upper_idx
-    return np.square(t.actions[:, up] - t.prev_actions[:, up]).sum(axis=1)
-
-
-def action_smoothness(t: "WbcTask") -> np.ndarray:
-    return np.square(t.actions - 2.0 * t.prev_actions + t.prev_prev_actions).sum(axis=1)
-
-
-def torque(t: "WbcTask") -> np.ndarray:
-    return np.square(t.sim.torque).sum(axis=1)
-
-
-def feet_air_time(t: "WbcTask") -> np.ndarray:
-    moving = np.linalg.norm(t.command[:, :2], axis=1) > 0.1
-    return ((t.air_time_at_touchdown - t.config.air_time_target) * t.first_contact).sum(axis=1) * moving
-
-
-def feet_contact_force(t: "WbcTask") -> np.ndarray:
-    excess = np.linalg.norm(t.sim.foot_force, axis=2) - t.config.max_contact_force * t.weight
-    return np.square(np.maximum(excess, 0.0) / t.weight).sum(axis=1)
-
-
-def stumble(t: "WbcTask") -> np.ndarray:
-    f = t.sim.foot_force
-    return (np.linalg.norm(f[:, :, :2], axis=2) > 5.0 * np.abs(f[:, :, 2])).any(axis=1)
-
-
-def orientation(t: "WbcTask") -> np.ndarray:
-    return np.square(t.projected_gravity[:, :2]).sum(axis=1)
-
-
-def alive(t: "WbcTask") -> np.ndarray:
-    return ~t.terminated
-
-
-def termination(t: "WbcTask") -> np.ndarray:
-    return t.terminated & ~t.sim.diverged  # a physics blow-up is not the policy's fall
 
 
 REWARD_TERMS: tuple[RewardTerm, ...] = (
     # Tracking (main text): upper body
-    RewardTerm("upper_dof_pos", 20.0, upper_dof_pos),
+    RewardTerm("upper_dof_pos", 20.0),
     # Tracking: lower body (joint tracking only where a lower reference exists: pose mode)
-    RewardTerm("lower_dof_pos", 100.0, lower_dof_pos, modes=("pose",)),
-    RewardTerm("feet_height", 100.0, feet_height),
-    RewardTerm("linear_velocity", 20.0, linear_velocity),
-    RewardTerm("angular_velocity", 20.0, angular_velocity),
-    RewardTerm("roll_pitch", 1.0, roll_pitch),
+    RewardTerm("lower_dof_pos", 100.0, modes=("pose",)),
+    RewardTerm("feet_height", 100.0),
+    RewardTerm("linear_velocity", 20.0),
+    RewardTerm("angular_velocity", 20.0),
+    RewardTerm("roll_pitch", 1.0),
     # Penalties (appendix)
-    RewardTerm("torque_limits", -10.0, torque_limits),
-    RewardTerm("dof_pos_limits", -10.0, dof_pos_limits),
-    RewardTerm("dof_vel_limits", -10.0, dof_vel_limits),
+    RewardTerm("torque_limits", -10.0),
+    RewardTerm("dof_pos_limits", -10.0),
+    RewardTerm("dof_vel_limits", -10.0),
     # Regularisation (appendix)
-    RewardTerm("dof_acc", -3e-8, dof_acc),
-    RewardTerm("lower_action_rate", -20.0, lower_action_rate),
-    RewardTerm("upper_action_rate", -5.0, upper_action_rate),
-    RewardTerm("action_smoothness", -10.0, action_smoothness),
-    RewardTerm("torque", -1e-4, torque),
-    RewardTerm("feet_air_time", 10000.0, feet_air_time, modes=("root",)),
-    RewardTerm("feet_contact_force", -10.0, feet_contact_force),
-    RewardTerm("stumble", -0.00125, stumble),
-    RewardTerm("orientation", -200.0, orientation),
+    RewardTerm("dof_acc", -3e-8),
+    RewardTerm("lower_action_rate", -20.0),
+    RewardTerm("upper_action_rate", -5.0),
+    RewardTerm("action_smoothness", -10.0),
+    RewardTerm("torque", -1e-4),
+    RewardTerm("feet_air_time", 10000.0, modes=("root",)),
+    RewardTerm("feet_contact_force", -10.0),
+    RewardTerm("stumble", -0.00125),
+    RewardTerm("orientation", -200.0),
     # Not in the paper (weight 0 = off): unitree_rl_gym's alive bonus and legged_gym's
     # termination penalty, for short runs where survival must pay from the first iteration.
-    RewardTerm("alive", 0.0, alive),
-    RewardTerm("termination", 0.0, termination),
+    RewardTerm("alive", 0.0),
+    RewardTerm("termination", 0.0),
 )
 
 REWARD_NAMES = tuple(term.name for term in REWARD_TERMS)
@@ -174,5 +80,81 @@ def active_terms(mode: str, overrides: dict[str, float]) -> tuple[RewardTerm, ..
     for term in REWARD_TERMS:
         weight = float(overrides.get(term.name, term.weight))
         if mode in term.modes and weight != 0.0:
-            terms.append(RewardTerm(term.name, weight, term.fn, term.modes))
+            terms.append(RewardTerm(term.name, weight, term.modes))
     return tuple(terms)
+
+
+# Row of each term in the task's term values: compile-time constants of the kernel.
+(UPPER_DOF_POS, LOWER_DOF_POS, FEET_HEIGHT, LINEAR_VELOCITY, ANGULAR_VELOCITY, ROLL_PITCH,
+ TORQUE_LIMITS, DOF_POS_LIMITS, DOF_VEL_LIMITS, DOF_ACC, LOWER_ACTION_RATE, UPPER_ACTION_RATE,
+ ACTION_SMOOTHNESS, TORQUE, FEET_AIR_TIME, FEET_CONTACT_FORCE, STUMBLE, ORIENTATION, ALIVE,
+ TERMINATION) = (REWARD_NAMES.index(name) for name in (
+    "upper_dof_pos", "lower_dof_pos", "feet_height", "linear_velocity", "angular_velocity",
+    "roll_pitch", "torque_limits", "dof_pos_limits", "dof_vel_limits", "dof_acc",
+    "lower_action_rate", "upper_action_rate", "action_smoothness", "torque", "feet_air_time",
+    "feet_contact_force", "stumble", "orientation", "alive", "termination"))
+
+
+@njit(cache=True)
+def _tracking(ref, actual, joints, w):
+    """exp(-4 mean_j |ref - actual|) over ``joints`` of world ``w``."""
+    err = 0.0
+    for j in joints:
+        err += abs(ref[w, j] - actual[w, j])
+    return math.exp(-4.0 * err / joints.shape[0])
+
+
+@njit(cache=True)
+def _rate(a, b, joints, w):
+    total = 0.0
+    for j in joints:
+        total += (a[w, j] - b[w, j]) ** 2
+    return total
+
+
+@njit(cache=True, inline="always")
+def score(c, out):
+    """Every term's value before weight x dt, into ``out[row, world]``. ``c`` is the task's
+    :class:`~jaeger_marl.task.kernels.TaskArrays`, taken once for all worlds: a call per world
+    would copy it (and count references to its 90 arrays) every time."""
+    d = c.joint_pos.shape[1]
+    for w in range(out.shape[1]):
+        out[UPPER_DOF_POS, w] = _tracking(c.ref_dof, c.joint_pos, c.upper_idx, w)
+        out[LOWER_DOF_POS, w] = _tracking(c.ref_dof, c.joint_pos, c.lower_idx, w)
+        out[FEET_HEIGHT, w] = 0.5 * (math.exp(-10.0 * abs(c.ref_feet_height[w, 0] - c.foot_pos[w, 0, 2]))
+                                  + math.exp(-10.0 * abs(c.ref_feet_height[w, 1] - c.foot_pos[w, 1, 2])))
+        out[LINEAR_VELOCITY, w] = math.exp(-4.0 * math.hypot(c.command[w, 0] - c.base_lin_vel_heading[w, 0],
+                                                          c.command[w, 1] - c.base_lin_vel_heading[w, 1]))
+        out[ANGULAR_VELOCITY, w] = math.exp(-4.0 * abs(c.command[w, 2] - c.base_ang_vel[w, 2]))
+        out[ROLL_PITCH, w] = math.exp(-4.0 * 0.5 * (abs(c.ref_roll_pitch[w, 0] - c.base_rpy[w, 0])
+                                                 + abs(c.ref_roll_pitch[w, 1] - c.base_rpy[w, 1])))
+        torque_limits = pos_limits = vel_limits = 0
+        acc = smooth = torque = 0.0
+        for j in range(d):
+            q = c.joint_pos[w, j]
+            torque_limits += abs(c.torque[w, j]) > c.torque_soft_limit[j]
+            pos_limits += q < c.soft_range[j, 0] or q > c.soft_range[j, 1]
+            vel_limits += abs(c.joint_vel[w, j]) > c.velocity_soft_limit[j]
+            acc += c.joint_acc[w, j] ** 2
+            smooth += (c.actions[w, j] - 2.0 * c.prev_actions[w, j] + c.prev_prev_actions[w, j]) ** 2
+            torque += c.torque[w, j] ** 2
+        out[TORQUE_LIMITS, w], out[DOF_POS_LIMITS, w] = torque_limits, pos_limits
+        out[DOF_VEL_LIMITS, w] = vel_limits
+        out[DOF_ACC, w], out[ACTION_SMOOTHNESS, w], out[TORQUE, w] = acc, smooth, torque
+        out[LOWER_ACTION_RATE, w] = _rate(c.actions, c.prev_actions, c.lower_idx, w)
+        out[UPPER_ACTION_RATE, w] = _rate(c.actions, c.prev_actions, c.upper_idx, w)
+        air = contact_force = 0.0
+        stumble = False
+        for foot in range(2):
+            f = c.foot_force[w, foot]
+            air += (c.air_time_at_touchdown[w, foot] - c.air_time_target) * c.first_contact[w, foot]
+            excess = max(math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2) - c.max_contact_force, 0.0)
+            contact_force += (excess / c.weight) ** 2
+            stumble |= math.hypot(f[0], f[1]) > 5.0 * abs(f[2])
+        moving = math.hypot(c.command[w, 0], c.command[w, 1]) > 0.1
+        out[FEET_AIR_TIME, w] = air if moving else 0.0
+        out[FEET_CONTACT_FORCE, w] = contact_force
+        out[STUMBLE, w] = stumble
+        out[ORIENTATION, w] = c.projected_gravity[w, 0] ** 2 + c.projected_gravity[w, 1] ** 2
+        out[ALIVE, w] = not c.terminated[w]
+        out[TERMINATION, w] = c.terminated[w] and not c.diverged[w]  # a physics blow-up is not a fall
