@@ -264,16 +264,35 @@ def pettingzoo_env_step(setup: Setup) -> Stepper:
     env.reset(seed=setup.seed)
     bank = [{g: actions[k, 0, idx].astype(np.float32) for g, idx in env.groups.items()}
             for k in range(TARGET_BANK)]
-    count = {"steps": 0}
+    count = {"steps": 0, "resets": 0, "sim_s": 0.0, "env_s": 0.0}
+    sim, sim_step = env.task.sim, env.task.sim.step
+
+    def timed_sim_step(targets):  # the env's own BatchSim.step calls: physics inside the env
+        start = time.perf_counter()
+        sim_step(targets)
+        count["sim_s"] += time.perf_counter() - start
+
+    sim.step = timed_sim_step
 
     def step() -> int:
+        start = time.perf_counter()
         _, _, term, trunc, _ = env.step(bank[count["steps"] % TARGET_BANK])
         count["steps"] += 1
         if term["upper"] or trunc["upper"]:
             env.reset()
+            count["resets"] += 1
+        count["env_s"] += time.perf_counter() - start
         return 1
 
-    return Stepper(step=step, close=env.close, warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt))
+    def notes() -> str:
+        steps = max(1, count["steps"])
+        physics = count["sim_s"] / steps * 1e6
+        own = (count["env_s"] - count["sim_s"]) / steps * 1e6
+        return (f"{resets_note(sim, count)}; mean per step: {physics:.0f} µs in BatchSim.step, "
+                f"{own:.0f} µs the env's own work (compare with the BatchSim row's step)")
+
+    return Stepper(step=step, notes=notes, close=env.close,
+                   warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt))
 
 
 def mamujoco_peer_step(setup: Setup) -> Stepper:

@@ -84,14 +84,15 @@ class HumanoidWbcTorchEnv(EnvBase):
     def _tensor(self, array: np.ndarray) -> torch.Tensor:
         """A copy, since the task reuses its buffers and collectors keep what we return. numpy
         makes it: torch's copy of a large array wakes its thread pool, whose threads then spin on
-        the cores MuJoCo's pool is stepping on (measured: 1.6x slower steps at 2 threads)."""
+        the cores MuJoCo's pool is stepping on (the throughput benchmark's h1 row at N = 64 and 2
+        threads went from 10,378 to 13,520 steps/s when the copies moved to numpy)."""
         out = torch.from_numpy(np.array(array))
         return out if self.device.type == "cpu" else out.to(self.device)
 
     def _output(self, with_reward: bool) -> TensorDictBase:
         """Every world's observations, flags, reward and infos. Per-world scalars are gathered into
         two arrays and copied once each, the leaves being views of them: a step's fixed cost is
-        per leaf, and there are 30 of them."""
+        per leaf, and there are about 35 of them."""
         t, n = self.task, self.num_worlds
         scalars = self._scalars
         scalars[:-4] = t.reward_term_values()
@@ -157,7 +158,8 @@ class HumanoidWbcTorchEnv(EnvBase):
             fresh = self._output(with_reward=False)
             for key, value in tensordict_.items(True, True):
                 if key not in self._produced:
-                    tensordict_.set(key, value.masked_fill(finished.view(-1, *[1] * (value.ndim - 1)), 0))
+                    mask = finished.view(-1, *[1] * (value.ndim - 1))
+                    tensordict_.set(key, value.masked_fill(mask, 0))
             tensordict_.update(fresh)
         return tensordict, tensordict_
 
