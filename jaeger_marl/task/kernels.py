@@ -6,7 +6,7 @@ step is a few calls, each one pass over the worlds with scalar arithmetic and no
 
 Every kernel reads and writes the task's preallocated arrays in place. The arrays travel in one
 :class:`TaskArrays`, bound once when the task is built and held by a numba struct
-(:func:`hold`), so a call passes one pointer: unboxing the 80 fields on every call cost 13 µs,
+(:func:`hold`), so a call passes one pointer: unboxing its 80-odd fields on every call cost 13 µs,
 more than the work at one world. The task therefore never rebinds an array it has handed over.
 """
 
@@ -241,7 +241,9 @@ def after_reset(holder, ids, amplitude_scale, hold_upper):
 
 
 # The passes below take the whole TaskArrays once and loop over the worlds inside: a call per
-# world would copy the tuple (and count references to its arrays) every time.
+# world would copy the tuple (and count references to its arrays) every time. They are inlined
+# into the kernels (numba IR inlining): at one world a step's last kernel took 3.4 µs so, 4.8 µs
+# as separate calls.
 
 @njit(cache=True, inline="always")
 def _references(t, worlds, amplitude_scale, hold_upper):
