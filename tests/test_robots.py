@@ -325,3 +325,18 @@ def test_lump_point_mass_adds_m_d_squared_about_parent_com():
     mu = 3.0 * m / (3.0 + m)
     expected_own = np.sort([0.04, 0.05 + mu * d * d, 0.06 + mu * d * d])
     np.testing.assert_allclose(np.sort(out.diaginertia), expected_own, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["h1", "h1_2"])
+def test_agent_groups_index_as_slices_where_consecutive(name):
+    from jaeger_marl.robots.robot import as_slice
+
+    robot = get_robot(name)
+    values = np.arange(robot.num_dof) * 10.0
+    for idx in (robot.upper_idx, robot.lower_idx):
+        joints = as_slice(idx)
+        assert isinstance(joints, slice)  # both built-in robots have consecutive groups
+        np.testing.assert_array_equal(values[joints], values[idx])
+    gappy = np.array([0, 2, 3])
+    assert as_slice(gappy) is gappy
+    assert as_slice(np.array([], dtype=np.int64)) == slice(0, 0)
