@@ -250,7 +250,8 @@ def _references(t, worlds, amplitude_scale, hold_upper):
     """Reference joints (default + scale * (clip - default)), roll/pitch and feet heights at the
     clip time; in pose mode also the velocity commands, read from the clip. In root mode the
     feet-height targets follow the gait clock: 0 in stance, a sine arc in swing, 0 while the
-    command is stand-still."""
+    command is stand-still. The interpolation is ``MotionLibrary.sample``'s (numpy, used off the
+    hot path); the tests hold the two equal."""
     for w in worlds:
         clip = t.clip[w]
         f = min(max(t.clip_time[w] * t.clip_fps[clip], 0.0), t.clip_length[clip] - 1.0)
@@ -300,8 +301,8 @@ def _feet(t):
 
 @njit(cache=True, inline="always")
 def _observe(t, worlds):
-    """Base orientation terms, the per-step observation (layout: core's docstring) and the critic
-    state of ``worlds``."""
+    """Base orientation terms (``jaeger_marl.math``'s formulas, which the tests hold equal), the
+    per-step observation (layout: core's docstring) and the critic state of ``worlds``."""
     for w in worlds:
         qw, qx, qy, qz = t.base_quat[w, 0], t.base_quat[w, 1], t.base_quat[w, 2], t.base_quat[w, 3]
         g = t.projected_gravity[w]
