@@ -38,7 +38,7 @@ class HumanoidWbcTorchEnv(EnvBase):
         r = self.task.robot
         self.groups = {"upper": r.upper_idx, "lower": r.lower_idx}
         self._actions = np.zeros((num_worlds, r.num_dof))
-        self._info_names = self._info_keys()
+        self._info_names = [*self.task.reward_terms, "episode_return", "episode_length", "diverged"]
         # (group, its joints, its action shape); a consecutive joint group is a slice (no gather)
         self._action_layout = [(g, as_slice(idx), torch.Size((num_worlds, 1, idx.size)))
                                for g, idx in self.groups.items()]
@@ -66,16 +66,13 @@ class HumanoidWbcTorchEnv(EnvBase):
             rew[g] = Composite(reward=Unbounded((n, 1, 1), device=self.device), shape=(n, 1))
             done[g] = Composite(done=flag(1, 1), terminated=flag(1, 1), truncated=flag(1, 1),
                                 shape=(n, 1))
-        info = Composite({name: Unbounded((n,), device=self.device) for name in self._info_keys()},
+        info = Composite({name: Unbounded((n,), device=self.device) for name in self._info_names},
                          shape=(n,))
         self.observation_spec = Composite(**obs, state=Unbounded((n, t.state_dim), device=self.device),
                                           info=info, shape=(n,))
         self.action_spec = Composite(**act, shape=(n,))
         self.reward_spec = Composite(**rew, shape=(n,))
         self.done_spec = Composite(**done, done=flag(1), terminated=flag(1), truncated=flag(1), shape=(n,))
-
-    def _info_keys(self) -> list[str]:
-        return [*self.task.reward_terms, "episode_return", "episode_length", "diverged"]
 
     @property
     def num_worlds(self) -> int:

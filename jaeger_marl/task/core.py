@@ -198,15 +198,18 @@ class WbcTask:
         self.sim.load_state_dict(state["sim"])
 
     # ------------------------------------------------------------------------- observation views
+    def _recent(self, steps: int) -> slice:
+        """Ring slots of the last ``steps`` per-step observations, oldest first."""
+        end = self._slot + self.history + 1
+        return slice(end - steps, end)
+
     def window(self, steps: int) -> np.ndarray:
         """[N, steps * obs_dim] view of the last ``steps`` per-step observations, oldest first."""
-        end = self._slot + self.history + 1
-        return self._ring[:, end - steps:end].reshape(self.num_worlds, steps * self.obs_dim)
+        return self._ring[:, self._recent(steps)].reshape(self.num_worlds, steps * self.obs_dim)
 
     def world_window(self, steps: int, world: int) -> np.ndarray:
         """A copy of one world's last ``steps`` per-step observations, flattened, oldest first."""
-        end = self._slot + self.history + 1
-        return self._ring[world, end - steps:end].flatten()
+        return self._ring[world, self._recent(steps)].flatten()
 
     @property
     def lower_obs(self) -> np.ndarray:

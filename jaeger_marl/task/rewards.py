@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-import numpy as np
 from numba import njit
 
 from .config import MODES
