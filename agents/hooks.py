@@ -149,7 +149,8 @@ class TrainingStats(StatelessHook):
 
     PROGRESS_KEYS = ("episode_return", "episode_length", "fps")
 
-    def __init__(self):
+    def __init__(self, reward_term_names: tuple[str, ...]):
+        self.reward_term_names = reward_term_names  # the columns of ("info", "reward_terms")
         self._last_time = None
         self._progress: dict = {}
 
@@ -165,9 +166,9 @@ class TrainingStats(StatelessHook):
             stats["episode_return"] = info["episode_return"][done].mean().item()
             stats["episode_length"] = info["episode_length"][done].mean().item()
         stats["reward_per_step"] = batch.get(("next", "reward")).mean().item()
-        for key in info.keys():
-            if key not in ("episode_return", "episode_length"):
-                stats[f"reward/{key}"] = info[key].mean().item()
+        term_means = info["reward_terms"].reshape(-1, len(self.reward_term_names)).mean(0).tolist()
+        stats.update({f"reward/{name}": value for name, value in zip(self.reward_term_names, term_means)})
+        stats["diverged"] = info["diverged"].mean().item()
         stats["done_fraction"] = done.float().mean().item()
         self._progress = {k: round(stats[k], 1) for k in self.PROGRESS_KEYS if k in stats}
         return stats

@@ -146,7 +146,7 @@ class MappoRun:
             "return_scale": scale,
             "advantage": AdvantageHook(make_gae(self.policy, ppo), scale),
             "minibatches": MinibatchIterator(ppo.num_minibatches, seed=cfg.run.seed),
-            "training_stats": TrainingStats(),
+            "training_stats": TrainingStats(self.env.base_env.reward_term_names),
             "curriculum": Curriculum(cfg.curriculum, self.policy, self.env.base_env.task, self.stepper,
                                      self.companions, cfg.run.total_frames,
                                      full_amplitude=cfg.task.get("amplitude_scale", 1.0)),

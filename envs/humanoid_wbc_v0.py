@@ -56,7 +56,7 @@ class HumanoidWbcParallelEnv(ParallelEnv):
         self._actions = np.zeros((1, r.num_dof))
         # (agent, its joints, its action shape); a contiguous joint group is a slice (no gather)
         self._action_layout = [(a, as_slice(self.groups[a]), self.action_spaces[a].shape) for a in AGENTS]
-        self._info_names = [f"reward/{name}" for name in self.task.reward_terms]
+        self._info_keys = (*(f"reward/{name}" for name in self.task.reward_terms), "diverged", "episode_step")
         self._view = None  # a WorldRenderer or WorldViewer, made on first render()
 
     # The same space object on every call (PettingZoo's API test checks identity).
@@ -74,11 +74,12 @@ class HumanoidWbcParallelEnv(ParallelEnv):
     def _observations(self) -> dict[str, np.ndarray]:
         return {agent: self.task.world_window(steps, 0) for agent, steps in self._history.items()}
 
-    def _info(self) -> dict[str, float]:
+    def _infos(self) -> dict[str, dict[str, float]]:
+        """Each agent's own info dict: the reward terms, whether the world diverged, the step."""
         t = self.task
-        info = dict(zip(self._info_names, t.world_reward_values(0)))
-        info.update(diverged=float(t.sim.diverged[0]), episode_step=float(t.steps[0]))
-        return info
+        info = dict(zip(self._info_keys, (*t.world_reward_values(0), float(t.sim.diverged[0]),
+                                          float(t.steps[0]))))
+        return {AGENTS[0]: info, AGENTS[1]: info.copy()}
 
     def reset(self, seed: Optional[int] = None, options: Optional[dict] = None):
         if seed is not None:
@@ -86,8 +87,7 @@ class HumanoidWbcParallelEnv(ParallelEnv):
         self.task.reset()
         self.task.sim.diverged[:] = False
         self.agents = list(AGENTS)
-        info = self._info()
-        return self._observations(), {a: dict(info) for a in self.agents}
+        return self._observations(), self._infos()
 
     def step(self, actions: dict[str, Any]):
         if not self.agents:
@@ -110,14 +110,13 @@ class HumanoidWbcParallelEnv(ParallelEnv):
             bad = [a for a in AGENTS if not np.isfinite(self._actions[0, self.groups[a]]).all()]
             raise ValueError(f"actions[{bad[0]!r}]: contains NaN or inf") from None
         reward, term, trunc = float(t.reward[0]), bool(t.terminated[0]), bool(t.truncated[0])
-        obs, info = self._observations(), self._info()
-        agents = self.agents
+        obs, infos = self._observations(), self._infos()
         if term or trunc:
             self.agents = []
         if self.render_mode == "human":
             self.render()
-        return (obs, dict.fromkeys(agents, reward), dict.fromkeys(agents, term),
-                dict.fromkeys(agents, trunc), {a: dict(info) for a in agents})
+        return (obs, dict.fromkeys(AGENTS, reward), dict.fromkeys(AGENTS, term),
+                dict.fromkeys(AGENTS, trunc), infos)
 
     def state(self) -> np.ndarray:
         return self.task.state[0].copy()

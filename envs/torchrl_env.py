@@ -3,8 +3,10 @@
 TorchRL's multi-agent key layout: per group ``(group, "observation")`` [N, 1, obs],
 ``(group, "action")`` [N, 1, act], ``(group, "reward")`` [N, 1, 1] and
 ``(group, "done" | "terminated" | "truncated")`` [N, 1, 1]; the critic ``state`` [N, state_dim] and
-the episode flags [N, 1] at the root; each reward term's weighted value under ``("info", name)``.
-Partial resets (``"_reset"``) reset only the flagged worlds. Needs the ``[train]`` extra.
+the episode flags [N, 1] at the root. Under ``"info"``: ``reward_terms`` [N, terms], each reward
+term's weighted value in ``reward_term_names`` order (one leaf, not one per term: every consumer of
+a tensordict, from this env's step to a collector's stacking and a loss's splits, pays per leaf),
+and ``episode_return``, ``episode_length``, ``diverged`` [N]. Partial resets (``"_reset"``) reset only the flagged worlds. Needs the ``[train]`` extra.
 """
 
 from __future__ import annotations
@@ -27,6 +29,11 @@ from jaeger_marl.task import TaskConfig, WbcTask
 
 GROUPS = ("upper", "lower")
 
+# TensorDict's public constructor checks every leaf's shape and device, about 30 µs for one of
+# our outputs. The leaves here are built to the specs (tests check them against check_env_specs),
+# so outputs use the unchecked constructor that TorchRL's own envs use, where tensordict has it.
+_new_tensordict = getattr(TensorDict, "_new_unsafe", TensorDict)
+
 
 class HumanoidWbcTorchEnv(EnvBase):
     """``num_worlds`` humanoids stepped together; ``config`` keys are TaskConfig fields."""
@@ -38,14 +45,17 @@ class HumanoidWbcTorchEnv(EnvBase):
         r = self.task.robot
         self.groups = {"upper": r.upper_idx, "lower": r.lower_idx}
         self._actions = np.zeros((num_worlds, r.num_dof))
-        self._info_names = [*self.task.reward_terms, "episode_return", "episode_length", "diverged"]
+        self.reward_term_names = tuple(self.task.reward_terms)
+        self._info_scalars = ("episode_return", "episode_length", "diverged")
         # (group, its joints, its action shape); a consecutive joint group is a slice (no gather)
         self._action_layout = [(g, as_slice(idx), torch.Size((num_worlds, 1, idx.size)))
                                for g, idx in self.groups.items()]
-        # Staging for the per-world scalars: info values then the reward (float32), and the
-        # done / terminated / truncated flags.
-        self._scalars = np.zeros((len(self._info_names) + 1, num_worlds), dtype=np.float32)
-        self._flags = np.zeros((3, num_worlds), dtype=bool)
+        # Staging (float32) for the reward terms [N, terms] and the per-world scalars (the info
+        # scalars, then the reward); bool for the done / terminated / truncated flags.
+        self._terms = np.zeros((num_worlds, len(self.reward_term_names)), dtype=np.float32)
+        self._scalars = np.zeros((len(self._info_scalars) + 1, num_worlds), dtype=np.float32)
+        self._flags = np.zeros((3, num_worlds, 1), dtype=bool)
+        self._group_batch = torch.Size((num_worlds, 1))
         self._make_specs()
         # What a reset output holds: every observation and done key
         self._produced = {*self.full_observation_spec.keys(True, True), *self.full_done_spec.keys(True, True)}
@@ -66,7 +76,8 @@ class HumanoidWbcTorchEnv(EnvBase):
             rew[g] = Composite(reward=Unbounded((n, 1, 1), device=self.device), shape=(n, 1))
             done[g] = Composite(done=flag(1, 1), terminated=flag(1, 1), truncated=flag(1, 1),
                                 shape=(n, 1))
-        info = Composite({name: Unbounded((n,), device=self.device) for name in self._info_names},
+        info = Composite(reward_terms=Unbounded((n, len(self.reward_term_names)), device=self.device),
+                         **{name: Unbounded((n,), device=self.device) for name in self._info_scalars},
                          shape=(n,))
         self.observation_spec = Composite(**obs, state=Unbounded((n, t.state_dim), device=self.device),
                                           info=info, shape=(n,))
@@ -78,6 +89,10 @@ class HumanoidWbcTorchEnv(EnvBase):
     def num_worlds(self) -> int:
         return self.task.num_worlds
 
+    def split_reward_terms(self, values: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``{term name: values[..., k]}`` for an ``("info", "reward_terms")`` tensor of any batch."""
+        return dict(zip(self.reward_term_names, values.unbind(-1)))
+
     def _tensor(self, array: np.ndarray) -> torch.Tensor:
         """A copy, since the task reuses its buffers and collectors keep what we return. numpy
         makes it: torch's copy of a large array wakes its thread pool, whose threads then spin on
@@ -88,29 +103,30 @@ class HumanoidWbcTorchEnv(EnvBase):
 
     def _output(self, with_reward: bool) -> TensorDictBase:
         """Every world's observations, flags, reward and infos. Per-world scalars are gathered into
-        two arrays and copied once each, the leaves being views of them: a step's fixed cost is
-        per leaf, and there are about 35 of them."""
+        arrays that are copied once each, the leaves being views of them: a step's fixed cost is
+        per array and per leaf."""
         t, n = self.task, self.num_worlds
+        self._terms.T[:] = t.reward_term_values()
         scalars = self._scalars
-        scalars[:-4] = t.reward_term_values()
-        scalars[-4], scalars[-3] = t.episode_return, t.steps
-        scalars[-2], scalars[-1] = t.sim.diverged, t.reward
-        flags = self._flags
+        scalars[0], scalars[1], scalars[2], scalars[3] = t.episode_return, t.steps, t.sim.diverged, t.reward
+        flags = self._flags[..., 0]
         np.logical_or(t.terminated, t.truncated, out=flags[0])
         flags[1], flags[2] = t.terminated, t.truncated
-        *info_values, reward = self._tensor(scalars).unbind(0)
-        done, terminated, truncated = (f.unsqueeze(-1) for f in self._tensor(flags).unbind(0))
-        out = {"state": self._tensor(t.state), "info": dict(zip(self._info_names, info_values)),
+        *info_scalars, reward = self._tensor(scalars).unbind(0)
+        done, terminated, truncated = self._tensor(self._flags).unbind(0)  # [N, 1] each
+        info = dict(zip(self._info_scalars, info_scalars), reward_terms=self._tensor(self._terms))
+        out = {"state": self._tensor(t.state), "info": info,
                "done": done, "terminated": terminated, "truncated": truncated}
+        # Both groups share the episode's flags (and the reward): the same [N, 1, 1] views.
+        shared = {"done": done.unsqueeze(1), "terminated": terminated.unsqueeze(1),
+                  "truncated": truncated.unsqueeze(1)}
+        if with_reward:
+            shared["reward"] = reward.view(n, 1, 1)
         windows = {"upper": t.upper_obs, "lower": t.lower_obs}
         for g in GROUPS:
-            group = {"observation": self._tensor(windows[g]).unsqueeze(1),
-                     "done": done.unsqueeze(1), "terminated": terminated.unsqueeze(1),
-                     "truncated": truncated.unsqueeze(1)}
-            if with_reward:
-                group["reward"] = reward.view(n, 1, 1)
-            out[g] = TensorDict(group, batch_size=(n, 1), device=self.device)
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+            group = {"observation": self._tensor(windows[g]).unsqueeze(1), **shared}
+            out[g] = _new_tensordict(group, batch_size=self._group_batch, device=self.device)
+        return _new_tensordict(out, batch_size=self.batch_size, device=self.device)
 
     def _reset(self, tensordict: Optional[TensorDictBase] = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
@@ -150,8 +166,9 @@ class HumanoidWbcTorchEnv(EnvBase):
         if self._post_step_mdp_hooks is not None:
             tensordict, tensordict_ = self._post_step_mdp_hooks(tensordict, tensordict_)
         finished = tensordict_.get("done").reshape(self.num_worlds)
-        if finished.any():
-            self.task.reset(np.flatnonzero(finished.cpu().numpy()))
+        ids = np.flatnonzero(finished.cpu().numpy())
+        if ids.size:
+            self.task.reset(ids)
             fresh = self._output(with_reward=False)
             for key, value in tensordict_.items(True, True):
                 if key not in self._produced:

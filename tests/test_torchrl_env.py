@@ -109,8 +109,11 @@ def test_reward_under_both_groups_is_the_task_reward(envs):
         expected = torch.as_tensor(env.task.reward, dtype=torch.float32).view(3, 1, 1)
         for g in GROUPS:
             torch.testing.assert_close(nxt[g, "reward"], expected, rtol=0, atol=0)
-        terms = sum(nxt["info", name] for name in env.task.reward_terms)
-        torch.testing.assert_close(terms, expected.view(3), rtol=1e-5, atol=1e-6)
+        terms = env.split_reward_terms(nxt["info", "reward_terms"])
+        assert list(terms) == list(env.task.reward_terms)
+        for name, values in terms.items():  # the columns, in order, are the task's per-term values
+            torch.testing.assert_close(values, torch.as_tensor(env.task.reward_terms[name], dtype=torch.float32))
+        torch.testing.assert_close(sum(terms.values()), expected.view(3), rtol=1e-5, atol=1e-6)
         td = step_mdp(out)
     assert torch.unique(nxt["upper", "reward"]).numel() == 3  # worlds have their own rewards
 
@@ -350,7 +353,8 @@ def test_reset_clears_reward_terms_and_reports_divergence():
     env = HumanoidWbcTorchEnv("h1", "root", num_worlds=2, seed=0)
     td = env.reset()
     td = env.step(env.rand_action(td))
-    assert any(v.abs().sum() > 0 for k, v in td["next", "info"].items() if k != "diverged")
+    assert td["next", "info", "reward_terms"].shape == (2, len(env.reward_term_names))
+    assert td["next", "info", "reward_terms"].abs().sum() > 0
     out = env.reset()
     for key, value in out["info"].items():
         assert torch.all(value == 0), key

@@ -24,6 +24,7 @@ The per-step work after the physics runs in the compiled kernels of :mod:`.kerne
 
 from __future__ import annotations
 
+import operator
 from functools import lru_cache
 from typing import Optional, Sequence
 
@@ -108,6 +109,7 @@ class WbcTask:
         for term in self.terms:
             self._term_scale[REWARD_NAMES.index(term.name)] = term.weight * self.dt
         self._active_rows = np.array([REWARD_NAMES.index(t.name) for t in self.terms], dtype=np.int64)
+        self._pick_active = operator.itemgetter(*self._active_rows.tolist())  # from a list, no gather
         self.terminated = np.zeros(n, dtype=bool)
         self.truncated = np.zeros(n, dtype=bool)
         self.base_rpy = np.zeros((n, 3))
@@ -223,9 +225,9 @@ class WbcTask:
         """[terms, N] copy of the last step's weighted values, rows in ``reward_terms`` order."""
         return self._term_values[self._active_rows]
 
-    def world_reward_values(self, world: int) -> list[float]:
+    def world_reward_values(self, world: int) -> tuple[float, ...]:
         """The last step's weighted values in one world, in ``reward_terms`` order (for infos)."""
-        return self._term_values[self._active_rows, world].tolist()
+        return self._pick_active(self._term_values[:, world].tolist())
 
     # ---------------------------------------------------------------------------------- reset
     def reset(self, worlds: Optional[Sequence[int] | np.ndarray] = None) -> np.ndarray:
@@ -282,11 +284,12 @@ class WbcTask:
         actions = np.asarray(actions, dtype=np.float64)
         if actions.shape != (n, d):
             raise ValueError(f"actions: expected shape {(n, d)}, got {actions.shape}")
-        if not kernels.prepare_actions(self._arrays, actions, cfg.hold_upper_default):
+        status = kernels.prepare_step(self._arrays, actions, cfg.hold_upper_default)
+        if status == kernels.NOT_FINITE:
             raise ValueError("actions: contains NaN or inf")
-        self.sim.step(self._targets)
-        if kernels.advance_clocks(self._arrays):
+        if status == kernels.COMMANDS_DUE:
             self._advance_commands()
+        self.sim.step(self._targets)
         self._slot = (self._slot + 1) % self.history
         kernels.after_step(self._arrays, cfg.amplitude_scale, cfg.hold_upper_default, self._slot)
 

@@ -151,17 +151,30 @@ def hold(arrays):
     return _new_holder(arrays)
 
 
+NOT_FINITE, NOTHING_DUE, COMMANDS_DUE = -1, 0, 1  # what prepare_step reports
+
+
 @njit(cache=True)
-def prepare_actions(holder, requested, hold_upper):
-    """Shift the action history, store ``requested`` clipped to the action bounds (upper body
-    zeroed while held) and write the PD targets. Returns False, changing nothing, if any value is
-    not finite."""
+def prepare_step(holder, requested, hold_upper):
+    """Everything before the physics, in one call (each call costs its dispatch):
+
+    - the actions: shift the action history, store ``requested`` clipped to the action bounds
+      (upper body zeroed while held), write the PD targets;
+    - the clocks: one policy step on every world's step count, clip time and gait phase. In root
+      mode also flag (``due``, ``ended``) the worlds due a new command and those whose clip has
+      ended (their upper-body reference moves on to a new clip). Nothing in the physics step reads
+      them, so they may move before it.
+
+    Returns NOT_FINITE, changing nothing, if any requested value is not finite; otherwise
+    COMMANDS_DUE if any world is flagged, else NOTHING_DUE.
+    """
     t = holder.arrays
     n, d = requested.shape
     for w in range(n):
         for j in range(d):
             if not math.isfinite(requested[w, j]):
-                return False
+                return NOT_FINITE
+    flagged = False
     for w in range(n):
         for j in range(d):
             t.prev_prev_actions[w, j] = t.prev_actions[w, j]
@@ -172,24 +185,13 @@ def prepare_actions(holder, requested, hold_upper):
                 t.actions[w, j] = 0.0
         for j in range(d):
             t.targets[w, j] = t.default_pose[j] + t.action_scale * t.actions[w, j]
-    return True
-
-
-@njit(cache=True)
-def advance_clocks(holder):
-    """One policy step on every world's step count, clip time and gait phase. In root mode also
-    flags (``due``, ``ended``) the worlds due a new command and those whose clip has ended (their
-    upper-body reference moves on to a new clip); returns whether any world is flagged."""
-    t = holder.arrays
-    flagged = False
-    for w in range(t.steps.shape[0]):
         t.steps[w] += 1
         t.clip_time[w] += t.policy_dt
         t.gait_phase[w] = (t.gait_phase[w] + t.policy_dt / t.gait_period) % 1.0
         t.due[w] = not t.pose_mode and t.steps[w] % t.resample_every == 0
         t.ended[w] = not t.pose_mode and t.clip_time[w] > t.clip_duration[t.clip[w]]
         flagged |= t.due[w] or t.ended[w]
-    return flagged
+    return COMMANDS_DUE if flagged else NOTHING_DUE
 
 
 @njit(cache=True)
