@@ -254,6 +254,25 @@ def test_every_behaviour_is_clean(lower):
         assert set(fails) <= allowed, (lower, upper, fails)
 
 
+def test_procedural_bodies_vary_in_shape_and_torso_motion():
+    """Real subjects differ in where the hips sit below the pelvis and move the torso, girdle and
+    head on their own; a procedural body that never does leaves real motion out of distribution."""
+    def hip_direction(m):  # the left hip's rest direction from the pelvis: lateral and vertical share
+        v = m.positions[0, m.index("L_Hip")] - m.positions[0, m.index("Pelvis")]
+        return np.abs(v) / np.linalg.norm(v)
+
+    dirs = np.array([hip_direction(procedural_motion(0.1, seed=s)) for s in range(30)])
+    assert dirs[:, 1].std() > 0.05 and dirs[:, 2].std() > 0.05
+    m = procedural_motion(20.0, seed=4)
+    yaw = lambda a, b: np.arctan2(*(m.positions[:, m.index(a)] - m.positions[:, m.index(b)])[:, [0, 1]].T)
+    twist = np.angle(np.exp(1j * (yaw("L_Shoulder", "R_Shoulder") - yaw("L_Hip", "R_Hip"))))
+    assert np.ptp(twist) > 0.3  # the shoulder line turns against the hip line (rad)
+    across = m.positions[:, m.index("L_Hip")] - m.positions[:, m.index("R_Hip")]
+    across /= np.linalg.norm(across, axis=1, keepdims=True)
+    sideways = np.einsum("ti,ti->t", m.positions[:, m.index("Head")] - m.positions[:, m.index("Pelvis")], across)
+    assert sideways.std() > 0.02  # the head moves sideways over the hips (side bends, tilts), m
+
+
 def test_procedural_rejects_unknown_behaviour():
     with pytest.raises(ValueError, match="cartwheel"):
         procedural_motion(2.0, lower=("cartwheel",))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 
 import numpy as np
 import pytest
@@ -45,7 +46,7 @@ def test_retarget_mlp_works_out_of_the_box(tmp_path, motion_file):
     assert main(["retarget", str(motion_file), "--robot", "h1_2", "--method", "mlp", "--procedural", "1",
                  "--seed", "3", "--clip-seconds", "2", "--out", str(out)]) == 0
     library = MotionLibrary.load(out)
-    assert library.robot == "h1_2" and library.names == ("carry", "procedural_3_idle+carry")
+    assert library.robot == "h1_2" and library.names == ("carry", procedural_motion(2.0, seed=3).name)
 
 
 def test_retarget_with_a_joint_mapping(tmp_path, motion_file):
@@ -80,3 +81,10 @@ def test_train_retargeter_records_its_command(tmp_path):
     assert mlp.robot == "h1" and mlp.weights[0].shape == (16, 45)
     cmd = mlp.info["command"]
     assert cmd.startswith("jaeger-marl train-retargeter") and "--steps 5" in cmd and "--procedural 1" in cmd
+    assert "--mirror" in cmd.split() and mlp.info["config"]["mirror"] is True
+    # the recorded command runs as it stands (switches spelled --flag / --no-flag)
+    again = tmp_path / "again.npz"
+    argv = shlex.split(cmd)[1:]
+    argv[argv.index("--out") + 1] = str(again)
+    assert main([*argv, "--no-mirror"]) == 0
+    assert MLPRetargeter.load(again).info["config"]["mirror"] is False

@@ -46,7 +46,7 @@ def test_weights_round_trip(tmp_path, tiny, motion):
     feats = pose_features(fit.targets(motion), fit.keypoints)
     for a, b in zip(mlp.predict(feats), back.predict(feats)):
         np.testing.assert_array_equal(a, b)
-    assert back.info["note"] == "test" and back.info["frames"] == len(feats)
+    assert back.info["note"] == "test" and back.info["frames"] == 2 * len(feats)  # with the mirror images
     assert back.keypoint_names == tuple(k.name for k in fit.keypoints)
     lo, hi = get_robot("h1").joint_range.T
     dof, root = back.predict(feats)

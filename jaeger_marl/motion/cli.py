@@ -134,7 +134,7 @@ def _train(args: argparse.Namespace) -> int:
     robot = get_robot(args.robot)
     config = TrainConfig(hidden=args.hidden, activation=args.activation, steps=args.steps,
                          batch=args.batch, learning_rate=args.lr, keypoint_weight=args.keypoint_weight,
-                         input_noise=args.input_noise, seed=args.seed)
+                         input_noise=args.input_noise, mirror=args.mirror, seed=args.seed)
     motions = _human_motions(args)
     clips = teacher_clips(robot, motions, IKConfig(iterations=args.ik_iterations,
                                                    smoothness=TEACHER_SMOOTHNESS), _progress)
@@ -153,7 +153,11 @@ def _command_line(name: str, args: argparse.Namespace) -> str:
     for key, value in sorted(vars(args).items()):
         if key in ("inputs", "func", "command") or value is None:
             continue
-        parts += [f"--{key.replace('_', '-')}", shlex.quote(str(value))]
+        option = key.replace("_", "-")
+        if isinstance(value, bool):  # a --flag / --no-flag switch
+            parts.append(f"--{option}" if value else f"--no-{option}")
+            continue
+        parts += [f"--{option}", shlex.quote(str(value))]
     return " ".join(parts)
 
 
@@ -181,5 +185,7 @@ def add_commands(subparsers) -> None:
                         "regression to the teacher")
     t.add_argument("--input-noise", type=float, default=0.005,
                    help="m of Gaussian noise on the input keypoints during training")
+    t.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=True,
+                   help="also train on the pairs' left-right mirror images (exact for H1 / H1-2)")
     t.add_argument("--out", required=True, help="weights file to write (.npz)")
     t.set_defaults(func=_train)

@@ -25,6 +25,7 @@ from .fk import rotation_6d_to_matrix
 from .human import HumanMotion
 from .ik import KeypointModel
 from .keypoints import Keypoint, robot_keypoints
+from .mirror import REFLECT, joint_mirror, mirror_points
 from .mlp import ACTIVATIONS, OFFSET_DIM, ROOT_DIM, MLPRetargeter
 from .retarget import RetargetedClip
 from .rotations import quat_to_matrix
@@ -67,6 +68,22 @@ def pairs_from_clips(clips: Sequence[RetargetedClip]) -> TrainingPairs:
                          np.concatenate(offsets))
 
 
+def with_mirror_images(robot: Robot, keypoints: tuple[Keypoint, ...], pairs: TrainingPairs) -> TrainingPairs:
+    """``pairs`` followed by their left-right mirror images (``mirror.py``), each mirrored clip
+    with its own ``clip_id``. The features' heading frame mirrors onto itself (the hips swap and
+    y flips), so the features mirror in place; the root rotation R becomes F R F with F the
+    reflection, whose 6D columns are F c0 and -F c1."""
+    partner, sign = joint_mirror(robot, keypoints)
+    n = len(pairs.features)
+    feats = mirror_points(pairs.features.reshape(n, len(keypoints) - 1, 3), keypoints[1:]).reshape(n, -1)
+    root = np.concatenate([pairs.root_6d[:, :3] * REFLECT, -pairs.root_6d[:, 3:] * REFLECT], axis=1)
+    offset = None if pairs.root_offset is None else np.concatenate([pairs.root_offset, pairs.root_offset * REFLECT])
+    return TrainingPairs(np.concatenate([pairs.features, feats]),
+                         np.concatenate([pairs.dof_pos, sign * pairs.dof_pos[:, partner]]),
+                         np.concatenate([pairs.root_6d, root]),
+                         np.concatenate([pairs.clip_id, pairs.clip_id + pairs.clip_id.max() + 1]), offset)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     hidden: int = 128
@@ -76,6 +93,7 @@ class TrainConfig:
     learning_rate: float = 2e-3
     keypoint_weight: float = 1000.0  # weight of the mean squared keypoint distance (m^2)
     input_noise: float = 0.005  # m of Gaussian noise on the keypoints during training (robustness)
+    mirror: bool = True  # also train on the pairs' left-right mirror images
     seed: int = 0
 
     def __post_init__(self):
@@ -103,6 +121,8 @@ def train_mlp(robot: Robot, pairs: TrainingPairs, config: TrainConfig = TrainCon
                          f"(train on motions that have every keypoint, toes included)")
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
+    if config.mirror:
+        pairs = with_mirror_images(robot, keypoints, pairs)
     x = pairs.features.astype(np.float64)
     offset = pairs.root_offset is not None
     y = np.concatenate([pairs.dof_pos, pairs.root_6d] + ([pairs.root_offset] if offset else []), axis=1)
@@ -144,7 +164,7 @@ def train_mlp(robot: Robot, pairs: TrainingPairs, config: TrainConfig = TrainCon
                 f"{loss_kp.item() ** 0.5:.4f} m")
     layers = [m for m in net if isinstance(m, torch.nn.Linear)]
     weights = tuple(a.detach().numpy().astype(np.float32) for l in layers for a in (l.weight, l.bias))
-    meta = {"config": asdict(config), "frames": int(pairs.num_frames), **(info or {})}
+    meta = {"config": asdict(config), "frames": int(pairs.num_frames), **(info or {})}  # mirror images included
     f32 = lambda a: np.asarray(a, dtype=np.float32)
     return MLPRetargeter(robot.name, tuple(robot.joint_names), tuple(k.name for k in keypoints),
                          config.activation, weights, f32(in_mean), f32(in_std), f32(out_mean),

@@ -5,8 +5,11 @@ posed by joint rotations that are smooth functions of time and pushed through fo
 A clip is a sequence of segments; each segment pairs a lower-body behaviour (idle, walk forward,
 walk sideways, turn on the spot, squat, bend down to pick up) with an upper-body one (natural
 swing, arm swings, reach, wave, carry with both hands). Segments cross-fade over ``BLEND`` seconds so joint angles stay C1 across boundaries.
-Each segment also draws a posture (stance width, toe-out, soft knees, pelvis tilt, lean). The
-pelvis height is set every frame so the lowest foot point touches z = 0.
+Each segment also draws a posture (stance width, toe-out, soft knees, pelvis tilt and roll, lean)
+and slow torso, shoulder-girdle and head motion (twist, side bend, shrug, looking around). Each
+clip's body has its own size, bone lengths and shape: where the hips, collars, shoulders and head
+sit relative to the pelvis and spine. The pelvis height is set every frame so the lowest foot point
+touches z = 0.
 
 Frames are x forward, y left, z up (metres). Angles below are in radians; "flex" moves the far
 end of a segment forward: hip/shoulder flexion, forward spine bend, knee/elbow bend, ankle
@@ -48,6 +51,20 @@ def _rest_offsets() -> np.ndarray:
 
 
 REST_OFFSETS = _rest_offsets()
+# Per-subject shape jitter (m) added to the rest offsets of the left joints (mirrored on the
+# right, plus a little asymmetry): real bodies differ in where the hip and shoulder centres sit
+# relative to the pelvis and spine, not only in size. Without it every procedural body has the
+# same hip direction from the pelvis, and real captures (e.g. OMOMO's SMPL-H fits, hips nearer
+# the midline and lower) fall far outside it.
+_SHAPE_JITTER = {
+    "L_Hip": ((-0.03, 0.015), (-0.03, 0.01), (-0.025, 0.025)),
+    "L_Collar": ((-0.03, 0.015), (-0.025, 0.02), (-0.03, 0.02)),
+    "L_Shoulder": ((-0.02, 0.02), (-0.025, 0.015), (-0.02, 0.02)),
+    "Spine3": ((-0.02, 0.02), (0.0, 0.0), (-0.02, 0.02)),
+    "Neck": ((-0.03, 0.02), (0.0, 0.0), (-0.03, 0.02)),
+    "Head": ((-0.01, 0.03), (0.0, 0.0), (-0.02, 0.02)),
+}
+_ASYMMETRY = 0.006  # m, left/right difference of the jittered offsets
 LOWER_BEHAVIOURS = ("idle", "walk", "sidestep", "turn", "squat", "pick_up")
 UPPER_BEHAVIOURS = ("natural", "arm_swing", "reach", "wave", "carry")
 
@@ -141,17 +158,46 @@ def _lower(kind: str, t: np.ndarray, rng: np.random.Generator) -> _Pose:
     return pose
 
 
-def _posture(pose: _Pose, rng: np.random.Generator) -> _Pose:
-    """Per-segment style offsets (stance width, toe-out, soft knees, pelvis tilt, lean), so the
-    body is not always the same upright figure; legs are compensated to keep the feet flat."""
-    tilt, knee = rng.uniform(-0.1, 0.25), rng.uniform(0.0, 0.25)
-    _set(pose, "Pelvis", flex=tilt)
+def _random_body(rng: np.random.Generator) -> np.ndarray:
+    """(22, 3) rest offsets of one subject: overall size, per-bone length and shape jitter."""
+    offsets = REST_OFFSETS * rng.uniform(0.9, 1.1) * rng.uniform(0.95, 1.05, (len(BODY_JOINTS), 1))
+    for name, ranges in _SHAPE_JITTER.items():
+        shift = np.array([rng.uniform(lo, hi) for lo, hi in ranges])
+        if not name.startswith("L_"):
+            offsets[BODY_JOINTS.index(name)] += shift
+            continue
+        for side, mirror in (("L_", (1.0, 1.0, 1.0)), ("R_", (1.0, -1.0, 1.0))):
+            own = shift + rng.uniform(-_ASYMMETRY, _ASYMMETRY, 3)
+            offsets[BODY_JOINTS.index(side + name[2:])] += own * np.array(mirror)
+    return offsets
+
+
+def _posture(pose: _Pose, t: np.ndarray, rng: np.random.Generator) -> _Pose:
+    """Per-segment style (stance width, toe-out, soft knees, pelvis tilt and roll, lean) and slow
+    torso, shoulder-girdle and head motion (twist, side bend, shrug, looking around), so the body
+    is not always the same upright, square figure; legs are compensated to keep the feet flat."""
+    tilt, knee, roll = rng.uniform(-0.1, 0.25), rng.uniform(0.0, 0.25), rng.uniform(-0.08, 0.08)
+    _set(pose, "Pelvis", flex=tilt, abduct=roll)
     for s in ("L", "R"):
-        _set(pose, f"{s}_Hip", flex=tilt + 0.5 * knee, abduct=rng.uniform(0.0, 0.15),
+        level = -roll if s == "L" else roll  # the thighs undo the pelvis roll
+        _set(pose, f"{s}_Hip", flex=tilt + 0.5 * knee, abduct=rng.uniform(-0.08, 0.15) + level,
              twist=rng.uniform(-0.1, 0.35))
         _set(pose, f"{s}_Knee", flex=knee)
         _set(pose, f"{s}_Ankle", flex=0.5 * knee)
     _set(pose, "Spine2", flex=rng.uniform(-0.1, 0.3))
+    n = max(3, int((t[-1] - t[0]) / 1.5))  # a new torso/head target every ~1.5 s
+    amount = rng.uniform(0.0, 1.0)  # how much this segment moves the torso and head at all
+    torso = _smooth_keys(t, amount * np.column_stack([rng.uniform(-0.7, 0.7, n), rng.uniform(-0.25, 0.25, n)]),
+                         rng)
+    for j, share in (("Spine1", 0.3), ("Spine2", 0.35), ("Spine3", 0.35)):
+        _set(pose, j, twist=share * torso[:, 0], abduct=share * torso[:, 1])
+    girdle = _smooth_keys(t, amount * np.column_stack([rng.uniform(-0.3, 0.4, (n, 2)),
+                                                       rng.uniform(-0.15, 0.3, (n, 2))]), rng)
+    for k, s in enumerate(("L", "R")):
+        _set(pose, f"{s}_Collar", twist=girdle[:, k], abduct=girdle[:, 2 + k])  # protraction, shrug
+    head = _smooth_keys(t, amount * np.column_stack([rng.uniform(-0.8, 0.8, n), rng.uniform(-0.3, 0.5, n),
+                                                     rng.uniform(-0.2, 0.2, n)]), rng)
+    _set(pose, "Neck", twist=head[:, 0], flex=head[:, 1], abduct=head[:, 2])
     return pose
 
 
@@ -238,7 +284,7 @@ def procedural_motion(duration: float = 10.0, *, fps: float = 50.0, seed: int = 
                       segment_seconds: tuple[float, float] = (3.0, 7.0), noise: float = 0.0,
                       lower: tuple[str, ...] = LOWER_BEHAVIOURS,
                       upper: tuple[str, ...] = UPPER_BEHAVIOURS) -> HumanMotion:
-    """One clip of ``duration`` s: random behaviour segments on a randomly proportioned body.
+    """One clip of ``duration`` s: random behaviour segments on a randomly shaped body.
 
     ``noise`` adds i.i.d. Gaussian jitter (m) to every joint, like marker noise in mocap.
     """
@@ -250,12 +296,12 @@ def procedural_motion(duration: float = 10.0, *, fps: float = 50.0, seed: int = 
     rng = np.random.default_rng(seed)
     n = max(2, int(round(duration * fps)))
     t = np.arange(n) / fps
-    offsets = REST_OFFSETS * rng.uniform(0.9, 1.1) * rng.uniform(0.95, 1.05, (len(BODY_JOINTS), 1))
+    offsets = _random_body(rng)
     pose, start, names = None, 0.0, []
     while start < t[-1]:
         length = rng.uniform(*segment_seconds)
         kinds = (str(rng.choice(lower)), str(rng.choice(upper)))
-        seg = _upper(kinds[1], t, rng, _posture(_lower(kinds[0], t, rng), rng))
+        seg = _upper(kinds[1], t, rng, _posture(_lower(kinds[0], t, rng), t, rng))
         names.append("+".join(kinds))
         if pose is None:
             pose = seg
