@@ -123,6 +123,34 @@ def standing_state(sim: BatchSim) -> np.ndarray:
     return np.tile(state, (sim.num_worlds, 1))
 
 
+class SimStepTimer:
+    """Adds up the time of a BatchSim's ``step`` calls (physics plus BatchSim's bookkeeping), so a
+    row can say how much of its step is physics and whether that physics ran slower than in the
+    BatchSim row: an env's work between steps evicts MuJoCo's data from the caches."""
+
+    def __init__(self, sim: BatchSim):
+        self.seconds, self.calls = 0.0, 0
+        inner = sim.step
+
+        def timed(targets):
+            start = time.perf_counter()
+            inner(targets)
+            self.seconds += time.perf_counter() - start
+            self.calls += 1
+
+        sim.step = timed
+
+    def mean_us(self) -> float:
+        return self.seconds / max(1, self.calls) * 1e6
+
+
+def split_note(sim_steps: SimStepTimer, env_seconds: float, steps: int) -> str:
+    """Mean per env step: µs in BatchSim.step and µs of the env's own work (means over the whole
+    row, warm-up included: compare with the BatchSim row's note, also a mean)."""
+    own = (env_seconds - sim_steps.seconds) / max(1, steps) * 1e6
+    return f"mean per step: {sim_steps.mean_us():.0f} µs in BatchSim.step, {own:.0f} µs the env's own work"
+
+
 def resets_note(sim: BatchSim, count: dict[str, int]) -> str:
     """Falls per world and second of robot time, warm-up included: the physics regime measured."""
     robot_seconds = sim.num_worlds * sim.policy_dt * max(1, count["steps"])
@@ -202,6 +230,7 @@ def batchsim_step(setup: Setup) -> Stepper:
     sim = setup.sim
     fall_height = FALL_FRACTION * sim.robot.base_height
     count = {"steps": 0, "resets": 0}
+    sim_steps = SimStepTimer(sim)
 
     def step() -> int:
         sim.step(setup.targets[count["steps"] % len(setup.targets)])
@@ -214,7 +243,8 @@ def batchsim_step(setup: Setup) -> Stepper:
 
     # Warm up for WARMUP_ROBOT_SECONDS of robot time: past the first falls, so the timed steps see
     # the steady fall-and-reset cycle at every N (not only the standing start at large N).
-    return Stepper(step=step, notes=lambda: resets_note(sim, count),
+    return Stepper(step=step, notes=lambda: f"{resets_note(sim, count)}; mean {sim_steps.mean_us():.0f} µs "
+                                            f"per BatchSim.step",
                    warmup_calls=int(WARMUP_ROBOT_SECONDS / sim.policy_dt))
 
 
@@ -242,17 +272,21 @@ def torchrl_env_step(setup: Setup, transformed: bool = False) -> Stepper:
     env = TransformedEnv(base) if transformed else base
     bank = {g: torch.as_tensor(actions[:, :, idx], dtype=torch.float32).unsqueeze(2)
             for g, idx in base.groups.items()}
-    state = {"td": env.reset(), "steps": 0}
+    state = {"td": env.reset(), "steps": 0, "env_s": 0.0}
+    sim_steps = SimStepTimer(base.task.sim)
 
     def step() -> int:
+        start = time.perf_counter()
         td, k = state["td"], state["steps"] % TARGET_BANK
         for group, values in bank.items():
             td.set((group, "action"), values[k])
         _, state["td"] = env.step_and_maybe_reset(td)
         state["steps"] += 1
+        state["env_s"] += time.perf_counter() - start
         return c.worlds
 
-    return Stepper(step=step, close=env.close, warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt))
+    return Stepper(step=step, close=env.close, notes=lambda: split_note(sim_steps, state["env_s"], state["steps"]),
+                   warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt))
 
 
 def pettingzoo_env_step(setup: Setup) -> Stepper:
@@ -264,15 +298,9 @@ def pettingzoo_env_step(setup: Setup) -> Stepper:
     env.reset(seed=setup.seed)
     bank = [{g: actions[k, 0, idx].astype(np.float32) for g, idx in env.groups.items()}
             for k in range(TARGET_BANK)]
-    count = {"steps": 0, "resets": 0, "sim_s": 0.0, "env_s": 0.0}
-    sim, sim_step = env.task.sim, env.task.sim.step
-
-    def timed_sim_step(targets):  # the env's own BatchSim.step calls: physics inside the env
-        start = time.perf_counter()
-        sim_step(targets)
-        count["sim_s"] += time.perf_counter() - start
-
-    sim.step = timed_sim_step
+    count = {"steps": 0, "resets": 0, "env_s": 0.0}
+    sim = env.task.sim
+    sim_steps = SimStepTimer(sim)
 
     def step() -> int:
         start = time.perf_counter()
@@ -284,14 +312,9 @@ def pettingzoo_env_step(setup: Setup) -> Stepper:
         count["env_s"] += time.perf_counter() - start
         return 1
 
-    def notes() -> str:
-        steps = max(1, count["steps"])
-        physics = count["sim_s"] / steps * 1e6
-        own = (count["env_s"] - count["sim_s"]) / steps * 1e6
-        return (f"{resets_note(sim, count)}; mean per step: {physics:.0f} µs in BatchSim.step, "
-                f"{own:.0f} µs the env's own work (compare with the BatchSim row's step)")
-
-    return Stepper(step=step, notes=notes, close=env.close,
+    return Stepper(step=step, notes=lambda: f"{resets_note(sim, count)}; "
+                                            f"{split_note(sim_steps, count['env_s'], count['steps'])}",
+                   close=env.close,
                    warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt))
 
 
