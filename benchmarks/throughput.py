@@ -80,6 +80,7 @@ class Stepper:
     notes: Callable[[], str] = lambda: ""  # free text for the table's notes column
     close: Callable[[], None] = lambda: None
     warmup_calls: int = 1  # at least this many untimed calls before timing
+    timing_starts: Callable[[], None] = lambda: None  # called after the warm-up (notes count from here)
 
 
 @dataclass(frozen=True)
@@ -129,7 +130,7 @@ class SimStepTimer:
     BatchSim row: an env's work between steps evicts MuJoCo's data from the caches."""
 
     def __init__(self, sim: BatchSim):
-        self.seconds, self.calls = 0.0, 0
+        self.restart()
         inner = sim.step
 
         def timed(targets):
@@ -140,15 +141,32 @@ class SimStepTimer:
 
         sim.step = timed
 
+    def restart(self) -> None:
+        self.seconds, self.calls = 0.0, 0
+
     def mean_us(self) -> float:
         return self.seconds / max(1, self.calls) * 1e6
 
 
-def split_note(sim_steps: SimStepTimer, env_seconds: float, steps: int) -> str:
-    """Mean per env step: µs in BatchSim.step and µs of the env's own work (means over the whole
-    row, warm-up included: compare with the BatchSim row's note, also a mean)."""
-    own = (env_seconds - sim_steps.seconds) / max(1, steps) * 1e6
-    return f"mean per step: {sim_steps.mean_us():.0f} µs in BatchSim.step, {own:.0f} µs the env's own work"
+class EnvStepSplit:
+    """An env row's steps split into its BatchSim.step calls and the env's own work, timed from
+    the end of the warm-up (means over the timed rounds, like the BatchSim row's note)."""
+
+    def __init__(self, sim: BatchSim):
+        self.sim_steps = SimStepTimer(sim)
+        self.restart()
+
+    def restart(self) -> None:
+        self.sim_steps.restart()
+        self.env_seconds, self.steps = 0.0, 0
+
+    def add(self, seconds: float) -> None:
+        self.env_seconds += seconds
+        self.steps += 1
+
+    def note(self) -> str:
+        own = (self.env_seconds - self.sim_steps.seconds) / max(1, self.steps) * 1e6
+        return f"mean per step: {self.sim_steps.mean_us():.0f} µs in BatchSim.step, {own:.0f} µs the env's own work"
 
 
 def resets_note(sim: BatchSim, count: dict[str, int]) -> str:
@@ -245,7 +263,7 @@ def batchsim_step(setup: Setup) -> Stepper:
     # the steady fall-and-reset cycle at every N (not only the standing start at large N).
     return Stepper(step=step, notes=lambda: f"{resets_note(sim, count)}; mean {sim_steps.mean_us():.0f} µs "
                                             f"per BatchSim.step",
-                   warmup_calls=int(WARMUP_ROBOT_SECONDS / sim.policy_dt))
+                   warmup_calls=int(WARMUP_ROBOT_SECONDS / sim.policy_dt), timing_starts=sim_steps.restart)
 
 
 def action_bank(setup: Setup) -> np.ndarray:
@@ -272,8 +290,8 @@ def torchrl_env_step(setup: Setup, transformed: bool = False) -> Stepper:
     env = TransformedEnv(base) if transformed else base
     bank = {g: torch.as_tensor(actions[:, :, idx], dtype=torch.float32).unsqueeze(2)
             for g, idx in base.groups.items()}
-    state = {"td": env.reset(), "steps": 0, "env_s": 0.0}
-    sim_steps = SimStepTimer(base.task.sim)
+    state = {"td": env.reset(), "steps": 0}
+    split = EnvStepSplit(base.task.sim)
 
     def step() -> int:
         start = time.perf_counter()
@@ -282,10 +300,10 @@ def torchrl_env_step(setup: Setup, transformed: bool = False) -> Stepper:
             td.set((group, "action"), values[k])
         _, state["td"] = env.step_and_maybe_reset(td)
         state["steps"] += 1
-        state["env_s"] += time.perf_counter() - start
+        split.add(time.perf_counter() - start)
         return c.worlds
 
-    return Stepper(step=step, close=env.close, notes=lambda: split_note(sim_steps, state["env_s"], state["steps"]),
+    return Stepper(step=step, close=env.close, notes=split.note, timing_starts=split.restart,
                    warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt))
 
 
@@ -298,9 +316,9 @@ def pettingzoo_env_step(setup: Setup) -> Stepper:
     env.reset(seed=setup.seed)
     bank = [{g: actions[k, 0, idx].astype(np.float32) for g, idx in env.groups.items()}
             for k in range(TARGET_BANK)]
-    count = {"steps": 0, "resets": 0, "env_s": 0.0}
+    count = {"steps": 0, "resets": 0}
     sim = env.task.sim
-    sim_steps = SimStepTimer(sim)
+    split = EnvStepSplit(sim)
 
     def step() -> int:
         start = time.perf_counter()
@@ -309,13 +327,11 @@ def pettingzoo_env_step(setup: Setup) -> Stepper:
         if term["upper"] or trunc["upper"]:
             env.reset()
             count["resets"] += 1
-        count["env_s"] += time.perf_counter() - start
+        split.add(time.perf_counter() - start)
         return 1
 
-    return Stepper(step=step, notes=lambda: f"{resets_note(sim, count)}; "
-                                            f"{split_note(sim_steps, count['env_s'], count['steps'])}",
-                   close=env.close,
-                   warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt))
+    return Stepper(step=step, notes=lambda: f"{resets_note(sim, count)}; {split.note()}", close=env.close,
+                   timing_starts=split.restart, warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt))
 
 
 def mamujoco_peer_step(setup: Setup) -> Stepper:
@@ -416,6 +432,7 @@ def measure_cell(setup: Setup, kinds: list[RowKind], seconds: float, rounds: int
     try:
         for stepper in steppers.values():
             run_for(stepper, warmup, stepper.warmup_calls)
+            stepper.timing_starts()
         results = {name: Measured() for name in steppers}
         for _ in range(rounds):
             for name, stepper in steppers.items():
