@@ -6,7 +6,8 @@ TorchRL's multi-agent key layout: per group ``(group, "observation")`` [N, 1, ob
 the episode flags [N, 1] at the root. Under ``"info"``: ``reward_terms`` [N, terms], each reward
 term's weighted value in ``reward_term_names`` order (one leaf, not one per term: every consumer of
 a tensordict, from this env's step to a collector's stacking and a loss's splits, pays per leaf),
-and ``episode_return``, ``episode_length``, ``diverged`` [N]. Partial resets (``"_reset"``) reset only the flagged worlds. Needs the ``[train]`` extra.
+and ``episode_return``, ``episode_length``, ``diverged`` [N]. Partial resets (``"_reset"``) reset
+only the flagged worlds. Needs the ``[train]`` extra.
 """
 
 from __future__ import annotations

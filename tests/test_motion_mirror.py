@@ -66,3 +66,5 @@ def test_mirror_images_of_pairs():
                                                         both.clip_id[n:], both.root_offset[n:]))
     for field in ("features", "dof_pos", "root_6d", "root_offset"):
         np.testing.assert_allclose(getattr(back, field)[n:], getattr(pairs, field), atol=1e-12)
+    no_offset = TrainingPairs(pairs.features, pairs.dof_pos, pairs.root_6d, pairs.clip_id)
+    assert with_mirror_images(robot, kps, no_offset).root_offset is None  # the older layout stays

@@ -77,11 +77,12 @@ def with_mirror_images(robot: Robot, keypoints: tuple[Keypoint, ...], pairs: Tra
     n = len(pairs.features)
     feats = mirror_points(pairs.features.reshape(n, len(keypoints) - 1, 3), keypoints[1:]).reshape(n, -1)
     root = np.concatenate([pairs.root_6d[:, :3] * REFLECT, -pairs.root_6d[:, 3:] * REFLECT], axis=1)
-    offset = None if pairs.root_offset is None else np.concatenate([pairs.root_offset, pairs.root_offset * REFLECT])
+    offset = pairs.root_offset
     return TrainingPairs(np.concatenate([pairs.features, feats]),
                          np.concatenate([pairs.dof_pos, sign * pairs.dof_pos[:, partner]]),
                          np.concatenate([pairs.root_6d, root]),
-                         np.concatenate([pairs.clip_id, pairs.clip_id + pairs.clip_id.max() + 1]), offset)
+                         np.concatenate([pairs.clip_id, pairs.clip_id + pairs.clip_id.max() + 1]),
+                         None if offset is None else np.concatenate([offset, offset * REFLECT]))
 
 
 @dataclass(frozen=True)
@@ -164,7 +165,8 @@ def train_mlp(robot: Robot, pairs: TrainingPairs, config: TrainConfig = TrainCon
                 f"{loss_kp.item() ** 0.5:.4f} m")
     layers = [m for m in net if isinstance(m, torch.nn.Linear)]
     weights = tuple(a.detach().numpy().astype(np.float32) for l in layers for a in (l.weight, l.bias))
-    meta = {"config": asdict(config), "frames": int(pairs.num_frames), **(info or {})}  # mirror images included
+    # frames: the pairs fitted, mirror images included
+    meta = {"config": asdict(config), "frames": int(pairs.num_frames), **(info or {})}
     f32 = lambda a: np.asarray(a, dtype=np.float32)
     return MLPRetargeter(robot.name, tuple(robot.joint_names), tuple(k.name for k in keypoints),
                          config.activation, weights, f32(in_mean), f32(in_std), f32(out_mean),
