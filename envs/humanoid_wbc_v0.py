@@ -108,6 +108,8 @@ class HumanoidWbcParallelEnv(ParallelEnv):
             t.step(self._actions)
         except ValueError:  # NaN or inf (the shape is ours); the task changed nothing: name the agent
             bad = [a for a in AGENTS if not np.isfinite(self._actions[0, self.groups[a]]).all()]
+            if not bad:  # some other error: let it through as raised
+                raise
             raise ValueError(f"actions[{bad[0]!r}]: contains NaN or inf") from None
         reward, term, trunc = float(t.reward[0]), bool(t.terminated[0]), bool(t.truncated[0])
         obs, infos = self._observations(), self._infos()

@@ -150,6 +150,8 @@ class HumanoidWbcTorchEnv(EnvBase):
             self.task.step(self._actions)
         except ValueError:  # NaN or inf (the shape is ours); the task changed nothing: name the group
             bad = [g for g in GROUPS if not np.isfinite(self._actions[:, self.groups[g]]).all()]
+            if not bad:  # some other error: let it through as raised
+                raise
             raise ValueError(f"({bad[0]!r}, 'action'): contains NaN or inf") from None
         return self._output(with_reward=True)
 
