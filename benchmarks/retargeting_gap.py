@@ -27,7 +27,7 @@ from jaeger_marl.motion.features import pose_features
 from jaeger_marl.motion.ik import IKConfig
 from jaeger_marl.motion.mlp import MLPRetargeter, default_weights_path
 from jaeger_marl.motion.retarget import IKMethod, Retargeter
-from jaeger_marl.motion.sources.omomo import fetch_omomo, load_omomo
+from jaeger_marl.motion.sources.holosoma import fetch_omomo, load_omomo
 from jaeger_marl.motion.sources.procedural import procedural_motion
 from jaeger_marl.robots import ROBOT_NAMES, get_robot
 

@@ -16,7 +16,7 @@ from jaeger_marl.motion.sources import load_motion
 from jaeger_marl.motion.sources.amass import load_amass
 from jaeger_marl.motion.sources.bvh import load_bvh
 from jaeger_marl.motion.sources.joint_npz import save_joint_npz
-from jaeger_marl.motion.sources.omomo import fetch_omomo, load_omomo
+from jaeger_marl.motion.sources.holosoma import CLIMB_FPS, fetch_climb, fetch_omomo, load_climb, load_omomo
 from jaeger_marl.motion.sources.procedural import (ANKLE_HEIGHT, LOWER_BEHAVIOURS, TOE_HEIGHT, UPPER_BEHAVIOURS,
                                                    procedural_motion)
 
@@ -223,6 +223,44 @@ def test_omomo_clips_load_as_canonical_motion(omomo_paths):
     assert load_motion(omomo_paths[0]).name == "sub3_largebox_003"
 
 
+def test_climbing_clips_load_as_canonical_motion(request, omomo_paths):
+    paths = fetch_climb(request.config.cache.mkdir("holosoma_retargeting"))  # same wheel, no refetch
+    motions = [load_motion(p) for p in paths]
+    assert [m.num_frames for m in motions] == [2801, 2423, 3011, 2401, 2303]
+    assert [m.name for m in motions] == [f"mocap_climb_seq_{k}" for k in range(5)]
+    for m in motions:
+        assert m.fps == CLIMB_FPS == 120.0
+        assert {"Pelvis", "Head", "L_Hip", "R_Knee", "L_Ankle", "R_Foot", "L_Shoulder", "R_Elbow",
+                "L_Wrist", "R_Collar"} <= set(m.joint_names)
+        # z-up, metres (the subject crouches and crawls on the boxes, so not every frame is upright)
+        assert np.percentile(m.joint("Head")[:, 2] - m.joint("Pelvis")[:, 2], 90) > 0.5
+        thigh = np.linalg.norm(m.joint("L_Hip") - m.joint("L_Knee"), axis=1)
+        assert thigh.std() < 1e-4 and 0.35 < thigh.mean() < 0.40  # a rigid solved skeleton
+        # 120 fps gives walking-pace pelvis speeds; 30 fps would read as 0.8 m/s median
+        speed = np.linalg.norm(np.diff(m.joint("Pelvis"), axis=0), axis=1) * m.fps
+        assert 0.1 < np.median(speed) < 0.5
+
+
+def test_fetch_clips_command_reports_both_sets(request, omomo_paths, capsys):
+    from jaeger_marl.cli import main
+
+    cache = request.config.cache.mkdir("holosoma_retargeting")  # already fetched: no download
+    assert main(["fetch-clips", str(cache)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out == [f"OMOMO (box carrying): 2 clips in {cache / 'omomo'}",
+                   f"climbing mocap: 5 clips in {cache / 'climb'}"]
+
+
+def test_climb_loader_rejects_other_arrays(tmp_path):
+    path = tmp_path / "joints.npy"
+    np.save(path, np.zeros((10, 22, 3), np.float32))
+    with pytest.raises(ValueError, match=r"joints\.npy.*\(T, 53, 3\).*\(10, 22, 3\)"):
+        load_climb(path)
+    np.save(path, np.zeros((10, 53, 3), np.int32))
+    with pytest.raises(ValueError, match="int32"):
+        load_motion(path)
+
+
 def test_omomo_loader_rejects_other_tensors(tmp_path):
     import torch
 
@@ -271,6 +309,32 @@ def test_procedural_bodies_vary_in_shape_and_torso_motion():
     across /= np.linalg.norm(across, axis=1, keepdims=True)
     sideways = np.einsum("ti,ti->t", m.positions[:, m.index("Head")] - m.positions[:, m.index("Pelvis")], across)
     assert sideways.std() > 0.02  # the head moves sideways over the hips (side bends, tilts), m
+
+
+def test_procedural_elbows_and_knees_bend_the_anatomical_way():
+    """Where the upper arm (thigh) hangs and the elbow (knee) is bent, the forearm points forward
+    (the shank backward), in the frame of the shoulder (hip) line. The generator once flexed its
+    elbows backwards, a pose no capture has."""
+    def bends(m, top, mid, end, left, right):
+        a, b, c = (m.positions[:, m.index(j)] for j in (top, mid, end))
+        across = m.positions[:, m.index(left)] - m.positions[:, m.index(right)]
+        forward = np.cross(across, [0.0, 0.0, 1.0])
+        forward /= np.linalg.norm(forward, axis=1, keepdims=True)
+        unit = lambda v: v / np.linalg.norm(v, axis=1, keepdims=True)
+        upper, lower = unit(b - a), unit(c - b)
+        hanging = upper[:, 2] < -np.cos(np.radians(30))
+        bent = np.einsum("ti,ti->t", upper, lower) < np.cos(np.radians(45))
+        return np.einsum("ti,ti->t", lower, forward)[hanging & bent]
+
+    elbows, knees = [], []
+    for seed in range(12):
+        m = procedural_motion(10.0, seed=seed)
+        for s in ("L", "R"):
+            elbows.append(bends(m, f"{s}_Shoulder", f"{s}_Elbow", f"{s}_Wrist", "L_Shoulder", "R_Shoulder"))
+            knees.append(bends(m, f"{s}_Hip", f"{s}_Knee", f"{s}_Ankle", "L_Hip", "R_Hip"))
+    elbows, knees = np.concatenate(elbows), np.concatenate(knees)
+    assert elbows.size > 50 and knees.size > 50  # the poses in question do occur
+    assert (elbows > 0.2).all() and (knees < -0.2).all()
 
 
 def test_procedural_rejects_unknown_behaviour():

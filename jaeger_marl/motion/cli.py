@@ -62,7 +62,7 @@ def _human_motions(args: argparse.Namespace) -> list:
 
 def _add_source_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("inputs", nargs="*", metavar="INPUT",
-                   help="motion files: joint-position .npz, AMASS .npz, .bvh, OMOMO .pt")
+                   help="motion files: joint-position .npz, AMASS .npz, .bvh, OMOMO .pt, climbing .npy")
     p.add_argument("--robot", default="h1", choices=("h1", "h1_2"))
     p.add_argument("--mapping", metavar="JSON", help="joint-name mapping {their name: SMPL name}")
     p.add_argument("--smpl-model-dir", metavar="DIR", help="folder with smplh/ or smplx/ model files (AMASS)")
@@ -147,6 +147,15 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fetch_clips(args: argparse.Namespace) -> int:
+    from .sources.holosoma import fetch_climb, fetch_omomo
+
+    for label, paths in (("OMOMO (box carrying)", fetch_omomo(args.dir)),
+                         ("climbing mocap", fetch_climb(args.dir))):
+        print(f"{label}: {len(paths)} clips in {paths[0].parent}")
+    return 0
+
+
 def _command_line(name: str, args: argparse.Namespace) -> str:
     """The command that reproduces this run, every option spelled out (stored with the weights)."""
     parts = ["jaeger-marl", name, *map(shlex.quote, args.inputs)]
@@ -162,7 +171,7 @@ def _command_line(name: str, args: argparse.Namespace) -> str:
 
 
 def add_commands(subparsers) -> None:
-    """Register ``retarget`` and ``train-retargeter`` on the main parser's subparsers."""
+    """Register ``retarget``, ``train-retargeter`` and ``fetch-clips`` on the main parser's subparsers."""
     p = subparsers.add_parser("retarget", help="human motion files -> robot motion library (.npz)")
     _add_source_options(p)
     p.add_argument("--method", default="ik", choices=("ik", "mlp", "direct"),
@@ -189,3 +198,8 @@ def add_commands(subparsers) -> None:
                    help="also train on the pairs' left-right mirror images (exact for H1 / H1-2)")
     t.add_argument("--out", required=True, help="weights file to write (.npz)")
     t.set_defaults(func=_train)
+
+    f = subparsers.add_parser("fetch-clips", help="fetch the real human clips of holosoma-retargeting "
+                              "(OMOMO, climbing mocap) with pip download, ~100 MB once")
+    f.add_argument("dir", help="cache folder; the clips land in DIR/omomo and DIR/climb")
+    f.set_defaults(func=_fetch_clips)

@@ -3,7 +3,7 @@
 - ``joint_npz``: plain ``.npz`` joint positions (optionally with a name mapping);
 - ``amass``: AMASS SMPL-H / SMPL-X parameter ``.npz`` through ``smplx`` and user model files;
 - ``bvh``: BVH files (CMU, LAFAN1, ...);
-- ``omomo``: the OMOMO ``.pt`` clips of the holosoma-retargeting wheel;
+- ``holosoma``: the real clips of the holosoma-retargeting wheel (OMOMO ``.pt``, climbing ``.npy``);
 - ``procedural``: the embedded generator, no file needed.
 
 :func:`load_motion` picks the reader from the file.
@@ -21,7 +21,8 @@ from ..human import HumanMotion
 def load_motion(path: str | Path, mapping: Mapping[str, str] | None = None, *,
                 smpl_model_dir: str | Path | None = None, bvh_scale: float | str = "cm",
                 bvh_up_axis: str = "y") -> HumanMotion:
-    """Read any supported file: ``.npz`` (joint positions or AMASS parameters), ``.bvh``, ``.pt``."""
+    """Read any supported file: ``.npz`` (joint positions or AMASS parameters), ``.bvh``, OMOMO
+    ``.pt`` or climbing-mocap ``.npy``."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"motion file not found: {path}")
@@ -31,9 +32,13 @@ def load_motion(path: str | Path, mapping: Mapping[str, str] | None = None, *,
 
         return load_bvh(path, mapping, scale=bvh_scale, up_axis=bvh_up_axis)
     if suffix == ".pt":
-        from .omomo import load_omomo
+        from .holosoma import load_omomo
 
         return load_omomo(path)
+    if suffix == ".npy":
+        from .holosoma import load_climb
+
+        return load_climb(path)
     if suffix == ".npz":
         with open_npz(path, "motion file") as data:
             is_amass = "positions" not in data.files and "poses" in data.files
@@ -47,4 +52,4 @@ def load_motion(path: str | Path, mapping: Mapping[str, str] | None = None, *,
         from .amass import load_amass
 
         return load_amass(path, smpl_model_dir)
-    raise ValueError(f"{path}: unsupported motion file type {suffix!r} (use .npz, .bvh or .pt)")
+    raise ValueError(f"{path}: unsupported motion file type {suffix!r} (use .npz, .bvh, .pt or .npy)")

@@ -4,16 +4,17 @@ A canonical 22-joint body (arms hanging, ~1.7 m, proportions close to the SMPL n
 posed by joint rotations that are smooth functions of time and pushed through forward kinematics.
 A clip is a sequence of segments; each segment pairs a lower-body behaviour (idle, walk forward,
 walk sideways, turn on the spot, squat, bend down to pick up) with an upper-body one (natural
-swing, arm swings, reach, wave, carry with both hands). Segments cross-fade over ``BLEND`` seconds so joint angles stay C1 across boundaries.
+swing, arm swings, reach with one or both hands, wave, carry with both hands, close in or hugging a
+wide box). Segments cross-fade over ``BLEND`` seconds so joint angles stay C1 across boundaries.
 Each segment also draws a posture (stance width, toe-out, soft knees, pelvis tilt and roll, lean)
 and slow torso, shoulder-girdle and head motion (twist, side bend, shrug, looking around). Each
 clip's body has its own size, bone lengths and shape: where the hips, collars, shoulders and head
 sit relative to the pelvis and spine. The pelvis height is set every frame so the lowest foot point
 touches z = 0.
 
-Frames are x forward, y left, z up (metres). Angles below are in radians; "flex" moves the far
-end of a segment forward: hip/shoulder flexion, forward spine bend, knee/elbow bend, ankle
-dorsiflexion (toes up).
+Frames are x forward, y left, z up (metres). Angles below are in radians; "flex" is the
+anatomical flexion: hip/shoulder flexion, forward spine bend, elbow bend (forearm forward), ankle
+dorsiflexion (toes up), and knee bend, the one that moves its far end backward.
 """
 
 from __future__ import annotations
@@ -89,11 +90,11 @@ class _Pose:
 
 
 # Axis signs that turn (twist, flex, abduct) into rotations about (z, y, x) of each joint frame:
-# flexing a downward limb forward is a negative rotation about y; abduction is about +x on the
-# left and -x on the right.
+# flexing a downward limb forward is a negative rotation about y (the elbow's flexion brings the
+# forearm forward too); the spine bends forward and the knee flexes the shank backward about +y.
+# Abduction is about +x on the left and -x on the right.
 def _set(pose: _Pose, joint: str, twist=0.0, flex=0.0, abduct=0.0, t=slice(None)) -> None:
-    down = joint not in ("Pelvis", "Spine1", "Spine2", "Spine3", "Neck", "Head", "L_Knee", "R_Knee",
-                         "L_Elbow", "R_Elbow")
+    down = joint not in ("Pelvis", "Spine1", "Spine2", "Spine3", "Neck", "Head", "L_Knee", "R_Knee")
     side = -1.0 if joint.startswith("R_") else 1.0
     a = pose.angles[joint]
     a[t, 0] += side * np.asarray(twist)
@@ -229,9 +230,14 @@ def _upper(kind: str, t: np.ndarray, rng: np.random.Generator, base: _Pose) -> _
             _set(pose, f"{s}_Elbow", flex=0.4 + 0.3 * np.sin(ph + 0.5))
     elif kind == "reach":
         n = max(3, int((t[-1] - t[0]) / 1.2))  # a new target every ~1.2 s
+        both_hands = rng.uniform() < 0.5  # bimanual: the arms reach for mirrored targets
+        keys = None
         for s in ("L", "R"):
-            keys = np.column_stack([rng.uniform(-0.5, 2.4, n), rng.uniform(0.0, 1.4, n),
-                                    rng.uniform(-0.6, 0.6, n), rng.uniform(0.0, 1.6, n)])
+            if keys is not None and both_hands:
+                keys = keys + rng.normal(0.0, 0.12, keys.shape)
+            else:
+                keys = np.column_stack([rng.uniform(-0.5, 2.4, n), rng.uniform(0.0, 1.4, n),
+                                        rng.uniform(-0.6, 0.6, n), rng.uniform(0.0, 1.6, n)])
             keys[[0, -1]] = (0.2, 0.1, 0.0, 0.3)
             path = _smooth_keys(t, keys, rng)
             _set(pose, f"{s}_Shoulder", flex=path[:, 0], abduct=path[:, 1], twist=path[:, 2])
@@ -239,10 +245,12 @@ def _upper(kind: str, t: np.ndarray, rng: np.random.Generator, base: _Pose) -> _
         bend = _smooth_keys(t, np.r_[0.0, rng.uniform(0.0, 0.9, max(1, n - 2)), 0.0][:, None], rng)[:, 0]
         for j, share in (("Spine1", 0.4), ("Spine2", 0.35), ("Spine3", 0.25)):
             _set(pose, j, flex=share * bend)
-    elif kind == "carry":  # both hands in front, as if holding a box
-        n = max(3, int((t[-1] - t[0]) / 1.5))
-        path = _smooth_keys(t, np.column_stack([rng.uniform(0.2, 1.6, n), rng.uniform(0.2, 1.4, n),
-                                                rng.uniform(-0.1, 0.8, n)]), rng)
+    elif kind == "carry":  # both hands in front, as if holding a box: close in, or hugging a
+        n = max(3, int((t[-1] - t[0]) / 1.5))  # wide one with the elbows out
+        flex, elbow, abduct = ((0.2, 1.6), (0.2, 1.4), (-0.1, 0.8)) if rng.uniform() < 0.5 else \
+            ((-0.2, 0.9), (0.9, 1.8), (0.8, 1.5))
+        path = _smooth_keys(t, np.column_stack([rng.uniform(*flex, n), rng.uniform(*elbow, n),
+                                                rng.uniform(*abduct, n)]), rng)
         for s in ("L", "R"):
             _set(pose, f"{s}_Shoulder", flex=path[:, 0], abduct=path[:, 2], twist=-0.3 * path[:, 2])
             _set(pose, f"{s}_Elbow", flex=path[:, 1])
