@@ -152,3 +152,27 @@ def test_shipped_default_weights(name, motion):
     assert clip.keypoint_error.mean() < 0.06  # held-out seed; the IK teacher gets ~0.02-0.03
     with pytest.raises(ValueError, match="h1"):
         mlp.check_robot(get_robot("h1_2" if name == "h1" else "h1"))
+
+
+@pytest.mark.parametrize("name", ["h1", "h1_2"])
+def test_docs_give_the_command_that_trained_the_shipped_weights(name):
+    """docs/retargeting.md's command (its climbing-clip glob expanded) parses to the same options
+    and inputs as the command stored in the shipped file, so the documented recipe is the real one.
+    Only ``--out`` may differ: the files were written elsewhere and copied in."""
+    import shlex
+    from pathlib import Path
+
+    from jaeger_marl.cli import build_parser
+    from jaeger_marl.motion.sources.holosoma import CLIMB_CLIPS
+
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "retargeting.md").read_text()
+    (line,) = [l for l in docs.splitlines()
+               if l.startswith("jaeger-marl train-retargeter") and f"jaeger_marl/motion/weights/mlp_{name}.npz" in l]
+    glob = "benchmarks/.cache/climb/*.npy"
+    words = [w for word in shlex.split(line)[1:]
+             for w in ([f"benchmarks/.cache/climb/{c}" for c in CLIMB_CLIPS] if word == glob else [word])]
+    documented = vars(build_parser().parse_args(words))
+    stored = vars(build_parser().parse_args(shlex.split(load_default(name).info["command"])[1:]))
+    for key in ("func", "out"):
+        documented.pop(key), stored.pop(key)
+    assert documented == stored
