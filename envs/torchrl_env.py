@@ -58,8 +58,10 @@ class HumanoidWbcTorchEnv(EnvBase):
         self._flags = np.zeros((3, num_worlds, 1), dtype=bool)
         self._group_batch = torch.Size((num_worlds, 1))
         self._make_specs()
-        # What a reset output holds: every observation and done key
-        self._produced = {*self.full_observation_spec.keys(True, True), *self.full_done_spec.keys(True, True)}
+        # Input keys that a step's following root does not carry over: what a reset output holds
+        # (every observation and done key) and the rewards
+        self._not_carried = {*self.full_observation_spec.keys(True, True),
+                             *self.full_done_spec.keys(True, True), *self.reward_keys}
 
     def _make_specs(self) -> None:
         t, n = self.task, self.num_worlds
@@ -156,29 +158,32 @@ class HumanoidWbcTorchEnv(EnvBase):
         return self._output(with_reward=True)
 
     def _step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
-        """EnvBase's contract (step, step_mdp, reset of the finished worlds) without its generic
-        partial-reset merge. That merge masks every leaf of the carried tensordict against a reset
-        output; here the finished worlds are known and every output covers all worlds, so the
-        reset is one update with fresh values. Keys the env does not produce are zeroed in the
-        finished worlds, as the generic merge does."""
-        if "_step" in tensordict.keys() or "next" in tensordict.keys():
-            tensordict = self.step(tensordict)  # partial or overridden steps: the generic path
-        else:  # our step output is complete (every done key, reward shapes): no completion pass
-            tensordict.set("next", self._step(tensordict))
-        tensordict_ = self._step_mdp(tensordict)
-        if self._post_step_mdp_hooks is not None:
-            tensordict, tensordict_ = self._post_step_mdp_hooks(tensordict, tensordict_)
-        finished = tensordict_.get("done").reshape(self.num_worlds)
-        ids = np.flatnonzero(finished.cpu().numpy())
-        if ids.size:
-            self.task.reset(ids)
-            fresh = self._output(with_reward=False)
-            for key, value in tensordict_.items(True, True):
-                if key not in self._produced:
-                    mask = finished.view(-1, *[1] * (value.ndim - 1))
-                    tensordict_.set(key, value.masked_fill(mask, 0))
-            tensordict_.update(fresh)
-        return tensordict, tensordict_
+        """EnvBase's contract (step, step_mdp, reset of the finished worlds) built from what the
+        env knows: its step output is complete and every output covers all worlds. The next root
+        is the step output without the rewards, or the reset output where worlds finished, plus
+        the input's keys the env does not produce (actions, a policy's extras) carried over, and
+        zeroed in the finished worlds, as TorchRL's generic step_mdp and partial-reset merge do.
+        That generic path masks every leaf against a reset output and costs about as much again
+        as the env's own output; it still serves partial or overridden steps and post-step hooks."""
+        if ("_step" in tensordict.keys() or "next" in tensordict.keys()
+                or self._post_step_mdp_hooks is not None):
+            return super()._step_and_maybe_reset(tensordict)
+        carried = [(key, tensordict.get(key)) for key in tensordict.keys(True, True)
+                   if key not in self._not_carried]
+        step = self._step(tensordict)
+        tensordict.set("next", step)
+        finished = np.flatnonzero(self._flags[0])  # the step's done flags, before a reset restages them
+        if finished.size == 0:
+            following = step.exclude(*self.reward_keys)
+            for key, value in carried:
+                following.set(key, value)
+            return tensordict, following
+        done = step.get("done").view(-1)
+        self.task.reset(finished)
+        following = self._output(with_reward=False)
+        for key, value in carried:
+            following.set(key, value.masked_fill(done.view(-1, *[1] * (value.ndim - 1)), 0))
+        return tensordict, following
 
     def _set_seed(self, seed: Optional[int]) -> None:
         self.task.seed(seed)

@@ -179,7 +179,8 @@ def test_partial_reset_only_resets_flagged_worlds(envs):
 
 def test_step_and_maybe_reset_matches_torchrl_generic_path(envs):
     """The env's own step_and_maybe_reset gives what EnvBase's generic one gives, resets included,
-    with a key the env does not produce zeroed in the finished worlds by both."""
+    with keys the env does not produce (at the root and in a group, as a policy's extras are)
+    carried over, and zeroed in the finished worlds by both."""
     from torchrl.envs import EnvBase
 
     fast, generic = envs(num_worlds=6, seed=2), envs(num_worlds=6, seed=2)
@@ -192,6 +193,7 @@ def test_step_and_maybe_reset_matches_torchrl_generic_path(envs):
         for td in (td_fast, td_generic):
             td.update({(g, "action"): a for g, a in actions.items()})
             td.set("carried", torch.ones(6, 2))
+            td.set(("lower", "logits"), torch.full((6, 1, 3), 2.0))
         out_fast, td_fast = fast.step_and_maybe_reset(td_fast)
         out_generic, td_generic = EnvBase._step_and_maybe_reset(generic, td_generic)
         assert set(out_fast.keys(True, True)) == set(out_generic.keys(True, True))
@@ -201,6 +203,8 @@ def test_step_and_maybe_reset_matches_torchrl_generic_path(envs):
         finished = out_fast["next", "done"].squeeze(-1)
         resets += int(finished.sum())
         assert (td_fast["carried"][finished] == 0).all() and (td_fast["carried"][~finished] == 1).all()
+        assert (td_fast["lower", "logits"][finished] == 0).all()
+        assert (td_fast["lower", "logits"][~finished] == 2).all()
     assert resets >= 3
 
 
