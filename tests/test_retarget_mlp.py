@@ -13,7 +13,7 @@ from jaeger_marl.motion.retarget import Retargeter
 from jaeger_marl.motion.scaling import fit_skeleton
 from jaeger_marl.motion.sources.procedural import procedural_motion
 from jaeger_marl.motion.streaming import StreamingRetargeter
-from jaeger_marl.motion.train import TrainConfig, TrainingPairs, train_mlp
+from jaeger_marl.motion.train import KEYPOINT_EPS, TrainConfig, TrainingPairs, keypoint_distance, train_mlp
 from jaeger_marl.robots import get_robot
 from motion_fixtures import one_torch_thread  # noqa: F401  (autouse fixture)
 
@@ -138,6 +138,38 @@ def test_root_offset_outputs(tmp_path, tiny, motion):
     stream = StreamingRetargeter(back, fit)  # streaming uses the joint outputs only
     joints = motion.positions[:, [motion.index(n) for n in stream.joint_names]]
     np.testing.assert_allclose(stream(joints[3]), dof[3], atol=1e-4)
+
+
+def test_keypoint_term_scores_the_clamped_pose_by_distance():
+    """The training's keypoint term is the mean keypoint distance (m) of the pose inference
+    returns: zero (up to its smoothing) at the targets' own pose, one unit per metre of uniform
+    offset, and joint angles past a limit score as the limit, since ``predict`` clips them."""
+    import torch
+
+    from jaeger_marl.motion.ik import KeypointModel
+
+    robot = get_robot("h1")
+    kps = robot_keypoints(robot)
+    fk = KeypointModel(robot, kps)
+    knee = robot.joint_names.index("left_knee")
+    q = torch.tensor(robot.default_pose, dtype=torch.float32)[None].repeat(3, 1)
+    q[1, knee] = float(robot.joint_range[knee, 1])  # at the limit
+    q[2, knee] = float(robot.joint_range[knee, 1]) + 0.7  # past it
+    root6 = torch.tensor([[1.0, 0, 0, 0, 1, 0]]).repeat(3, 1)
+    offset = torch.tensor([[0.01, -0.02, 0.03]]).repeat(3, 1)
+    pts = fk(offset, torch.eye(3).repeat(3, 1, 1), q.clamp(fk.lower, fk.upper))
+    pelvis_target = pts[:, :1]  # so the pelvis keypoint sits on its target: zero distance
+    features = (pts[:, 1:] - pelvis_target).reshape(3, -1)
+    out = torch.cat([q, root6, offset - pelvis_target[:, 0]], dim=1)
+    at_pose = keypoint_distance(fk, out, features, with_offset=True)
+    assert at_pose.item() == pytest.approx(KEYPOINT_EPS, rel=1e-3)
+    shifted = keypoint_distance(fk, out, features + torch.tensor([0.0, 0.3, 0.4]).repeat(len(kps) - 1), True)
+    assert shifted.item() == pytest.approx((len(kps) - 1) / len(kps) * 0.5, rel=1e-3)  # pelvis unmoved
+    per_pose = [keypoint_distance(fk, out[k:k + 1], features[1:2], True).item() for k in (1, 2)]
+    assert per_pose[0] == pytest.approx(per_pose[1], abs=1e-7) and per_pose[0] < 1e-2
+    out.requires_grad_(True)
+    keypoint_distance(fk, out, features, True).backward()
+    assert torch.isfinite(out.grad).all() and (out.grad[2, knee] == 0)
 
 
 @pytest.mark.parametrize("name", ["h1", "h1_2"])

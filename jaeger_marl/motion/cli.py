@@ -189,9 +189,9 @@ def add_commands(subparsers) -> None:
     t.add_argument("--lr", type=float, default=2e-3)
     t.add_argument("--hidden", type=int, default=128)
     t.add_argument("--activation", default="silu", choices=("silu", "relu"))
-    t.add_argument("--keypoint-weight", type=float, default=1000.0,
-                   help="weight of the mean squared keypoint distance (m^2) against the normalised "
-                        "regression to the teacher")
+    t.add_argument("--keypoint-weight", type=float, default=50.0,
+                   help="weight of the mean keypoint distance (m; joint angles clamped to their "
+                        "limits) against the normalised regression to the teacher")
     t.add_argument("--input-noise", type=float, default=0.005,
                    help="m of Gaussian noise on the input keypoints during training")
     t.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=True,

@@ -6,7 +6,9 @@ the robot could not balance in are kept. The loss is the normalised regression t
 rotation and root offset from the pelvis target, plus a keypoint term: our differentiable FK
 places the predicted pose and compares its keypoints with the targets, so the MLP is pulled
 towards the pose, not only towards the teacher's (sometimes arbitrary) choice among equivalent
-joint angles.
+joint angles. The keypoint term scores what inference returns and what the benchmark measures:
+the joint angles clamped to their limits, and the mean keypoint *distance* (not its square, which
+would let a few hard frames dominate).
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ from .retarget import RetargetedClip
 from .rotations import quat_to_matrix
 
 torch = require_torch()
+
+KEYPOINT_EPS = 1e-3  # m; smooths the keypoint distance near zero
 
 
 @dataclass(frozen=True)
@@ -92,7 +96,7 @@ class TrainConfig:
     steps: int = 20000
     batch: int = 512
     learning_rate: float = 2e-3
-    keypoint_weight: float = 1000.0  # weight of the mean squared keypoint distance (m^2)
+    keypoint_weight: float = 50.0  # weight of the mean keypoint distance (m)
     input_noise: float = 0.005  # m of Gaussian noise on the keypoints during training (robustness)
     mirror: bool = True  # also train on the pairs' left-right mirror images
     seed: int = 0
@@ -109,6 +113,26 @@ def _network(n_in: int, hidden: int, n_out: int, act: str):
     nonlin = torch.nn.SiLU if act == "silu" else torch.nn.ReLU
     return torch.nn.Sequential(torch.nn.Linear(n_in, hidden), nonlin(), torch.nn.Linear(hidden, hidden),
                                nonlin(), torch.nn.Linear(hidden, n_out))
+
+
+def keypoint_distance(fk: KeypointModel, out, features, with_offset: bool):
+    """Mean distance (m) between the keypoints of the network's poses ``out`` (de-normalised
+    outputs, a batch) and their targets ``features`` (pelvis-relative, heading frame). It scores
+    the pose inference returns: the joint angles clamped to their limits, as ``predict`` clips
+    them, so the network gains nothing from angles past a limit. Without offset outputs the root
+    sits on the pelvis target and the pelvis keypoint is left out."""
+    n = fk.robot.num_dof
+    root = rotation_6d_to_matrix(out[:, n:n + ROOT_DIM])
+    dof = out[:, :n].clamp(fk.lower, fk.upper)
+    goal = features.view(len(features), -1, 3)
+    origin = torch.zeros(len(features), 3, dtype=out.dtype)
+    if with_offset:  # every keypoint, the pelvis (target: the origin) included
+        pts = fk(out[:, n + ROOT_DIM:n + ROOT_DIM + OFFSET_DIM], root, dof)
+        goal = torch.cat([origin[:, None], goal], dim=1)
+    else:
+        pts = fk(origin, root, dof)[:, 1:]
+    # smoothed: a bare norm's gradient is undefined at zero distance
+    return torch.sqrt(((pts - goal) ** 2).sum(-1) + KEYPOINT_EPS ** 2).mean()
 
 
 def train_mlp(robot: Robot, pairs: TrainingPairs, config: TrainConfig = TrainConfig(),
@@ -137,8 +161,6 @@ def train_mlp(robot: Robot, pairs: TrainingPairs, config: TrainConfig = TrainCon
     opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda i: 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * min(i, config.steps) / config.steps)))
-    n = robot.num_dof
-    origin = torch.zeros(config.batch, 3)
     for step in range(1, config.steps + 1):
         idx = torch.as_tensor(rng.integers(0, len(xs), config.batch))
         feat = xs[idx]
@@ -147,22 +169,15 @@ def train_mlp(robot: Robot, pairs: TrainingPairs, config: TrainConfig = TrainCon
         pred = net((feat - in_mean_t) / in_std_t)
         loss_reg = ((pred - ys[idx]) ** 2).mean()
         out = pred * out_std_t + out_mean_t
-        root = rotation_6d_to_matrix(out[:, n:n + ROOT_DIM])
-        goal = xs[idx].view(config.batch, -1, 3)
-        if offset:  # every keypoint, the pelvis (target: the origin) included
-            pts = fk(out[:, n + ROOT_DIM:n + ROOT_DIM + OFFSET_DIM], root, out[:, :n])
-            goal = torch.cat([origin[:, None], goal], dim=1)
-        else:  # keypoints except the pelvis (at the origin)
-            pts = fk(origin, root, out[:, :n])[:, 1:]
-        loss_kp = ((pts - goal) ** 2).sum(-1).mean()
+        loss_kp = keypoint_distance(fk, out, xs[idx], offset)
         loss = loss_reg + config.keypoint_weight * loss_kp
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         sched.step()
         if step % max(1, config.steps // 10) == 0 or step == config.steps:
-            log(f"step {step}/{config.steps}: regression {loss_reg.item():.4f}, keypoint RMS "
-                f"{loss_kp.item() ** 0.5:.4f} m")
+            log(f"step {step}/{config.steps}: regression {loss_reg.item():.4f}, mean keypoint "
+                f"distance {loss_kp.item():.4f} m")
     layers = [m for m in net if isinstance(m, torch.nn.Linear)]
     weights = tuple(a.detach().numpy().astype(np.float32) for l in layers for a in (l.weight, l.bias))
     # frames: the pairs fitted, mirror images included
