@@ -142,8 +142,9 @@ def test_root_offset_outputs(tmp_path, tiny, motion):
 
 def test_keypoint_term_scores_the_clamped_pose_by_distance():
     """The training's keypoint term is the mean keypoint distance (m) of the pose inference
-    returns: zero (up to its smoothing) at the targets' own pose, one unit per metre of uniform
-    offset, and joint angles past a limit score as the limit, since ``predict`` clips them."""
+    returns: zero (up to its smoothing) at the targets' own pose, a uniform shift of the targets'
+    length on every keypoint but the pelvis, and joint angles past a limit score as the limit,
+    since ``predict`` clips them."""
     import torch
 
     from jaeger_marl.motion.ik import KeypointModel
