@@ -337,6 +337,30 @@ def test_procedural_elbows_and_knees_bend_the_anatomical_way():
     assert (elbows > 0.2).all() and (knees < -0.2).all()
 
 
+def test_wide_arm_range_bends_and_turns_the_arms_further():
+    """``arms="wide"`` reaches beyond the everyday ranges: deeper elbow bends and more shoulder
+    rotation (the forearm swung further across or away from the body)."""
+    def elbow_bend_and_forearm_side(arms):
+        bend, side = [], []
+        for seed in range(8):
+            m = procedural_motion(8.0, seed=seed, upper=("reach",), arms=arms)
+            p = lambda j: m.positions[:, m.index(j)]
+            upper, fore = p("L_Elbow") - p("L_Shoulder"), p("L_Wrist") - p("L_Elbow")
+            cos = np.einsum("ti,ti->t", upper, fore) / np.linalg.norm(upper, axis=1) / np.linalg.norm(fore, axis=1)
+            bend.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+            across = p("L_Shoulder") - p("R_Shoulder")
+            side.append(np.einsum("ti,ti->t", fore, across / np.linalg.norm(across, axis=1, keepdims=True))
+                        / np.linalg.norm(fore, axis=1))
+        return np.concatenate(bend), np.concatenate(side)
+
+    bend, side = elbow_bend_and_forearm_side("everyday")
+    wide_bend, wide_side = elbow_bend_and_forearm_side("wide")
+    assert bend.max() < 95 < wide_bend.max()  # the everyday elbow stops at 1.6 rad
+    assert np.ptp(wide_side) > np.ptp(side) + 0.1
+    with pytest.raises(ValueError, match="arms"):
+        procedural_motion(2.0, arms="long")
+
+
 def test_procedural_rejects_unknown_behaviour():
     with pytest.raises(ValueError, match="cartwheel"):
         procedural_motion(2.0, lower=("cartwheel",))

@@ -76,11 +76,14 @@ def test_retarget_errors_exit_2_without_writing(tmp_path, capsys):
 def test_train_retargeter_records_its_command(tmp_path):
     out = tmp_path / "w.npz"
     assert main(["train-retargeter", "--robot", "h1", "--procedural", "1", "--seed", "1", "--clip-seconds", "2",
-                 "--ik-iterations", "40", "--steps", "5", "--hidden", "16", "--out", str(out)]) == 0
+                 "--ik-iterations", "40", "--steps", "5", "--hidden", "16", "--unlabelled-procedural", "1",
+                 "--out", str(out)]) == 0
     mlp = MLPRetargeter.load(out)
     assert mlp.robot == "h1" and mlp.weights[0].shape == (16, 45)
+    assert mlp.info["unlabelled_frames"] == 2 * 100  # one 2 s clip at 50 Hz, and its mirror image
     cmd = mlp.info["command"]
     assert cmd.startswith("jaeger-marl train-retargeter") and "--steps 5" in cmd and "--procedural 1" in cmd
+    assert "--unlabelled-procedural 1" in cmd and "--unlabelled-fraction 0.25" in cmd
     assert "--mirror" in cmd.split() and mlp.info["config"]["mirror"] is True
     # the recorded command runs as it stands (switches spelled --flag / --no-flag)
     again = tmp_path / "again.npz"

@@ -13,7 +13,8 @@ from jaeger_marl.motion.retarget import Retargeter
 from jaeger_marl.motion.scaling import fit_skeleton
 from jaeger_marl.motion.sources.procedural import procedural_motion
 from jaeger_marl.motion.streaming import StreamingRetargeter
-from jaeger_marl.motion.train import KEYPOINT_EPS, TrainConfig, TrainingPairs, keypoint_distance, train_mlp
+from jaeger_marl.motion.train import (KEYPOINT_EPS, TrainConfig, TrainingPairs, keypoint_distance, pose_inputs,
+                                     train_mlp)
 from jaeger_marl.robots import get_robot
 from motion_fixtures import one_torch_thread  # noqa: F401  (autouse fixture)
 
@@ -171,6 +172,53 @@ def test_keypoint_term_scores_the_clamped_pose_by_distance():
     out.requires_grad_(True)
     keypoint_distance(fk, out, features, True).backward()
     assert torch.isfinite(out.grad).all() and (out.grad[2, knee] == 0)
+
+
+def test_unlabelled_poses_are_learned_through_the_keypoint_term_alone():
+    """Poses given without teacher outputs pull the network towards them through the FK keypoint
+    term: trained on upright labelled poses, the MLP fits a crouch only when the crouch's inputs
+    come as unlabelled poses. The inputs are the pipeline's own (stage 1), and a wrong width is
+    named."""
+    import torch
+
+    from jaeger_marl.motion.ik import KeypointModel
+
+    robot = get_robot("h1")
+    kps = robot_keypoints(robot)
+    fk = KeypointModel(robot, kps)
+    rng = np.random.default_rng(0)
+
+    def robot_poses(q):  # exact features of the robot's own poses, root upright at the origin
+        q = torch.as_tensor(q, dtype=torch.float32)
+        pts = fk(torch.zeros(len(q), 3), torch.eye(3).repeat(len(q), 1, 1), q)
+        return (pts[:, 1:] - pts[:, :1]).reshape(len(q), -1).numpy(), -pts[:, 0].numpy()
+
+    upright = robot.default_pose + rng.normal(0.0, 0.05, (400, robot.num_dof))
+    crouch = upright.copy()
+    for side in ("left", "right"):
+        for joint, angle in (("hip_pitch", -0.9), ("knee", 1.6), ("ankle", -0.7)):
+            crouch[:, robot.joint_names.index(f"{side}_{joint}")] = angle
+    feats, offset = robot_poses(upright)
+    pairs = TrainingPairs(feats, upright, np.tile([1.0, 0, 0, 0, 1, 0], (len(feats), 1)),
+                          np.zeros(len(feats), int), offset)
+    goal = robot_poses(crouch)[0]
+    config = TrainConfig(steps=200, hidden=32, seed=0)
+
+    def crouch_error(mlp):
+        dof, root6, off = mlp.predict_all(goal)
+        out = torch.as_tensor(np.concatenate([dof, root6, off], axis=1), dtype=torch.float32)
+        return keypoint_distance(fk, out, torch.as_tensor(goal), with_offset=True).item()
+
+    without = train_mlp(robot, pairs, config, log=lambda s: None)
+    with_crouch = train_mlp(robot, pairs, config, log=lambda s: None, unlabelled=goal)
+    assert with_crouch.info["unlabelled_frames"] == 2 * len(goal)  # with their mirror images
+    assert with_crouch.info["frames"] == without.info["frames"] == 2 * len(feats)
+    assert crouch_error(with_crouch) < 0.5 * crouch_error(without)
+    with pytest.raises(ValueError, match="unlabelled poses"):
+        train_mlp(robot, pairs, config, log=lambda s: None, unlabelled=goal[:, :-3])
+    motion = procedural_motion(2.0, seed=3)
+    fit = fit_skeleton(robot, motion, kps)
+    np.testing.assert_allclose(pose_inputs(robot, [motion]), pose_features(fit.targets(motion), kps))
 
 
 @pytest.mark.parametrize("name", ["h1", "h1_2"])

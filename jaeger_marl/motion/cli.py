@@ -128,20 +128,29 @@ def _retarget(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     from ..robots import get_robot
     from .ik import TEACHER_SMOOTHNESS, IKConfig
-    from .train import TrainConfig, pairs_from_clips, teacher_clips, train_mlp
+    from .sources.procedural import procedural_dataset
+    from .train import TrainConfig, pairs_from_clips, pose_inputs, teacher_clips, train_mlp
 
     _set_torch_threads(args.threads)
     robot = get_robot(args.robot)
     config = TrainConfig(hidden=args.hidden, activation=args.activation, steps=args.steps,
                          batch=args.batch, learning_rate=args.lr, keypoint_weight=args.keypoint_weight,
-                         input_noise=args.input_noise, mirror=args.mirror, seed=args.seed)
+                         input_noise=args.input_noise, mirror=args.mirror,
+                         unlabelled_fraction=args.unlabelled_fraction, seed=args.seed)
     motions = _human_motions(args)
     clips = teacher_clips(robot, motions, IKConfig(iterations=args.ik_iterations,
                                                    smoothness=TEACHER_SMOOTHNESS), _progress)
     pairs = pairs_from_clips(clips)
     print(f"{pairs.num_frames} IK-teacher pairs from {len(motions)} motions", flush=True)
+    # seeds after the labelled procedural clips': no clip is in both sets
+    extra = procedural_dataset(args.unlabelled_procedural, args.clip_seconds,
+                               seed=args.seed + args.procedural, arms="wide")
+    unlabelled = pose_inputs(robot, extra)
+    if extra:
+        print(f"{len(unlabelled)} unlabelled poses from {len(extra)} procedural clips", flush=True)
     info = {"command": _command_line("train-retargeter", args)}
-    mlp = train_mlp(robot, pairs, config, info=info, log=lambda s: print(s, flush=True))
+    mlp = train_mlp(robot, pairs, config, info=info, log=lambda s: print(s, flush=True),
+                    unlabelled=unlabelled)
     mlp.save(args.out)
     print(f"wrote {args.out} ({Path(args.out).stat().st_size / 1024:.0f} KiB)")
     return 0
@@ -196,6 +205,12 @@ def add_commands(subparsers) -> None:
                    help="m of Gaussian noise on the input keypoints during training")
     t.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=True,
                    help="also train on the pairs' left-right mirror images (exact for H1 / H1-2)")
+    t.add_argument("--unlabelled-procedural", type=int, default=0, metavar="N",
+                   help="N more procedural clips, with the wide arm ranges, trained on without IK "
+                        "labels through the keypoint term only (no teacher cost); their seeds follow "
+                        "the labelled clips'")
+    t.add_argument("--unlabelled-fraction", type=float, default=0.25,
+                   help="share of each batch drawn from the unlabelled poses")
     t.add_argument("--out", required=True, help="weights file to write (.npz)")
     t.set_defaults(func=_train)
 

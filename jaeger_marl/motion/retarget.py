@@ -75,14 +75,25 @@ class Retargeter:
         self.feet = FootGeometry(robot)
         self.poser = MjPoser(robot)
 
-    def retarget(self, motion: HumanMotion) -> list[RetargetedClip]:
+    def _stage1(self, motion: HumanMotion):
+        """Yield (clean piece, its robot-sized targets, the keypoints, the skeleton fit)."""
         motion = resample(motion, self.fps)
         keypoints = usable_keypoints(self.keypoints, motion.joint_names, motion.source)
         fit = fit_skeleton(self.robot, motion, keypoints, self.proportions)
         pieces = [motion] if self.human_criteria is None else clean_human_motion(motion, self.human_criteria)
-        out = []
         for piece in pieces:
-            targets = fit.targets(piece)
+            yield piece, fit.targets(piece), keypoints, fit
+
+    def targets(self, motions: Sequence[HumanMotion]):
+        """Yield (targets (T, K, 3), keypoints) of every clean piece: the pipeline up to stage 1,
+        no method needed (e.g. MLP inputs without teacher labels)."""
+        for motion in motions:
+            for _, targets, keypoints, _ in self._stage1(motion):
+                yield targets, keypoints
+
+    def retarget(self, motion: HumanMotion) -> list[RetargetedClip]:
+        out = []
+        for piece, targets, keypoints, fit in self._stage1(motion):
             poses = self.method.poses(targets, keypoints)
             quat = poses.root_quat
             root = ground_contact_fix(self.feet, poses.root_pos, quat, poses.dof_pos,

@@ -8,7 +8,9 @@ places the predicted pose and compares its keypoints with the targets, so the ML
 towards the pose, not only towards the teacher's (sometimes arbitrary) choice among equivalent
 joint angles. The keypoint term scores what inference returns and what the benchmark measures:
 the joint angles clamped to their limits, and the mean keypoint *distance* (not its square, which
-would let a few hard frames dominate).
+would let a few hard frames dominate). Because that term needs no teacher, human poses without IK
+labels can join training through it alone (``unlabelled``): they widen what the MLP has seen at
+no IK cost, while the labelled pairs keep its choice among equivalent joint angles the teacher's.
 """
 
 from __future__ import annotations
@@ -72,14 +74,31 @@ def pairs_from_clips(clips: Sequence[RetargetedClip]) -> TrainingPairs:
                          np.concatenate(offsets))
 
 
+def mirror_features(keypoints: tuple[Keypoint, ...], features: np.ndarray) -> np.ndarray:
+    """(N, F) features of the left-right mirror images of the poses (see :func:`with_mirror_images`)."""
+    n = len(features)
+    return mirror_points(features.reshape(n, len(keypoints) - 1, 3), keypoints[1:]).reshape(features.shape)
+
+
+def pose_inputs(robot: Robot, motions: Sequence[HumanMotion],
+                keypoints: tuple[Keypoint, ...] | None = None) -> np.ndarray:
+    """(M, F) MLP inputs of ``motions`` with no teacher: the retargeting pipeline up to stage 1
+    (50 Hz, the fitted body size, curation by :data:`TEACHER_CRITERIA`), for ``train_mlp``'s
+    ``unlabelled`` poses."""
+    from .retarget import Retargeter
+
+    stage1 = Retargeter(robot, method=None, keypoints=keypoints, human_criteria=TEACHER_CRITERIA)
+    feats = [pose_features(targets, kp) for targets, kp in stage1.targets(motions)]
+    return np.concatenate(feats) if feats else np.zeros((0, 3 * (len(stage1.keypoints) - 1)))
+
+
 def with_mirror_images(robot: Robot, keypoints: tuple[Keypoint, ...], pairs: TrainingPairs) -> TrainingPairs:
     """``pairs`` followed by their left-right mirror images (``mirror.py``), each mirrored clip
     with its own ``clip_id``. The features' heading frame mirrors onto itself (the hips swap and
     y flips), so the features mirror in place; the root rotation R becomes F R F with F the
     reflection, whose 6D columns are F c0 and -F c1."""
     partner, sign = joint_mirror(robot, keypoints)
-    n = len(pairs.features)
-    feats = mirror_points(pairs.features.reshape(n, len(keypoints) - 1, 3), keypoints[1:]).reshape(n, -1)
+    feats = mirror_features(keypoints, pairs.features)
     root = np.concatenate([pairs.root_6d[:, :3] * REFLECT, -pairs.root_6d[:, 3:] * REFLECT], axis=1)
     offset = pairs.root_offset
     return TrainingPairs(np.concatenate([pairs.features, feats]),
@@ -99,13 +118,15 @@ class TrainConfig:
     keypoint_weight: float = 50.0  # weight of the mean keypoint distance (m)
     input_noise: float = 0.005  # m of Gaussian noise on the keypoints during training (robustness)
     mirror: bool = True  # also train on the pairs' left-right mirror images
+    unlabelled_fraction: float = 0.25  # share of each batch drawn from unlabelled poses, if given
     seed: int = 0
 
     def __post_init__(self):
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
         if (self.hidden < 1 or self.steps < 1 or self.batch < 1 or not self.learning_rate > 0
-                or not self.keypoint_weight >= 0 or not self.input_noise >= 0):
+                or not self.keypoint_weight >= 0 or not self.input_noise >= 0
+                or not 0 <= self.unlabelled_fraction < 1):
             raise ValueError(f"invalid TrainConfig {self}")
 
 
@@ -137,39 +158,49 @@ def keypoint_distance(fk: KeypointModel, out, features, with_offset: bool):
 
 def train_mlp(robot: Robot, pairs: TrainingPairs, config: TrainConfig = TrainConfig(),
               keypoints: tuple[Keypoint, ...] | None = None, info: dict | None = None,
-              log: Callable[[str], None] = print) -> MLPRetargeter:
-    """Fit the MLP to ``pairs`` and return it with its normalisation."""
+              log: Callable[[str], None] = print, unlabelled: np.ndarray | None = None) -> MLPRetargeter:
+    """Fit the MLP to ``pairs`` and return it with its normalisation. ``unlabelled`` (M, F):
+    features of poses with no teacher outputs (:func:`pose_inputs`); they fill
+    ``config.unlabelled_fraction`` of each batch and enter the keypoint term only."""
     keypoints = tuple(keypoints or robot_keypoints(robot))
     n_feat = 3 * (len(keypoints) - 1)
-    if pairs.features.shape[1] != n_feat:
-        raise ValueError(f"pairs have {pairs.features.shape[1]} features, keypoints need {n_feat} "
-                         f"(train on motions that have every keypoint, toes included)")
+    for name, feats in (("pairs", pairs.features), ("unlabelled poses", unlabelled)):
+        if feats is not None and (feats.ndim != 2 or feats.shape[1] != n_feat):
+            raise ValueError(f"{name} have features of shape {feats.shape[1:]}, keypoints need ({n_feat},) "
+                             f"(train on motions that have every keypoint, toes included)")
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
+    if unlabelled is None or not len(unlabelled) or not config.unlabelled_fraction:
+        unlabelled = np.zeros((0, n_feat))
     if config.mirror:
         pairs = with_mirror_images(robot, keypoints, pairs)
+        unlabelled = np.concatenate([unlabelled, mirror_features(keypoints, unlabelled)])
     x = pairs.features.astype(np.float64)
     offset = pairs.root_offset is not None
     y = np.concatenate([pairs.dof_pos, pairs.root_6d] + ([pairs.root_offset] if offset else []), axis=1)
-    in_mean, in_std = x.mean(0), x.std(0) + 1e-3
+    seen = np.concatenate([x, unlabelled])  # what the network is fed: both sets
+    in_mean, in_std = seen.mean(0), seen.std(0) + 1e-3
     out_mean, out_std = y.mean(0), y.std(0) + 1e-3
     t = lambda a: torch.as_tensor(a, dtype=torch.float32)
-    xs, ys = t(x), t((y - out_mean) / out_std)
+    xs, ys, xu = t(x), t((y - out_mean) / out_std), t(unlabelled)
     in_mean_t, in_std_t, out_mean_t, out_std_t = t(in_mean), t(in_std), t(out_mean), t(out_std)
     net = _network(n_feat, config.hidden, y.shape[1], config.activation)
     fk = KeypointModel(robot, keypoints)
     opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda i: 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * min(i, config.steps) / config.steps)))
+    n_unlabelled = int(round(config.unlabelled_fraction * config.batch)) if len(xu) else 0
+    n_labelled = config.batch - n_unlabelled
     for step in range(1, config.steps + 1):
-        idx = torch.as_tensor(rng.integers(0, len(xs), config.batch))
-        feat = xs[idx]
-        if config.input_noise:
-            feat = feat + config.input_noise * torch.randn_like(feat)
+        idx = torch.as_tensor(rng.integers(0, len(xs), n_labelled))
+        goal = xs[idx]
+        if n_unlabelled:
+            goal = torch.cat([goal, xu[torch.as_tensor(rng.integers(0, len(xu), n_unlabelled))]])
+        feat = goal + config.input_noise * torch.randn_like(goal) if config.input_noise else goal
         pred = net((feat - in_mean_t) / in_std_t)
-        loss_reg = ((pred - ys[idx]) ** 2).mean()
+        loss_reg = ((pred[:n_labelled] - ys[idx]) ** 2).mean()
         out = pred * out_std_t + out_mean_t
-        loss_kp = keypoint_distance(fk, out, xs[idx], offset)
+        loss_kp = keypoint_distance(fk, out, goal, offset)
         loss = loss_reg + config.keypoint_weight * loss_kp
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -180,8 +211,9 @@ def train_mlp(robot: Robot, pairs: TrainingPairs, config: TrainConfig = TrainCon
                 f"distance {loss_kp.item():.4f} m")
     layers = [m for m in net if isinstance(m, torch.nn.Linear)]
     weights = tuple(a.detach().numpy().astype(np.float32) for l in layers for a in (l.weight, l.bias))
-    # frames: the pairs fitted, mirror images included
-    meta = {"config": asdict(config), "frames": int(pairs.num_frames), **(info or {})}
+    # frames: the pairs fitted and the unlabelled poses, mirror images included
+    meta = {"config": asdict(config), "frames": int(pairs.num_frames),
+            "unlabelled_frames": len(unlabelled), **(info or {})}
     f32 = lambda a: np.asarray(a, dtype=np.float32)
     return MLPRetargeter(robot.name, tuple(robot.joint_names), tuple(k.name for k in keypoints),
                          config.activation, weights, f32(in_mean), f32(in_std), f32(out_mean),

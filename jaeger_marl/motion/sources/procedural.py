@@ -68,6 +68,14 @@ _SHAPE_JITTER = {
 _ASYMMETRY = 0.006  # m, left/right difference of the jittered offsets
 LOWER_BEHAVIOURS = ("idle", "walk", "sidestep", "turn", "squat", "pick_up")
 UPPER_BEHAVIOURS = ("natural", "arm_swing", "reach", "wave", "carry")
+# Ranges of the reach keyframes (shoulder flex, abduct, twist, elbow flex; rad). "everyday" keeps to
+# common reaches; "wide" spans more of the arms' range of motion (shoulder rotation, adduction
+# across the body, a deep elbow bend), for poses the MLP meets in real captures and learns without
+# teacher labels (``train-retargeter --unlabelled-procedural``).
+ARM_RANGES = {
+    "everyday": ((-0.5, 2.4), (0.0, 1.4), (-0.6, 0.6), (0.0, 1.6)),
+    "wide": ((-0.5, 2.4), (-0.3, 1.6), (-1.1, 1.0), (0.0, 2.2)),
+}
 
 
 @dataclass
@@ -212,8 +220,10 @@ def _smooth_keys(t: np.ndarray, keys: np.ndarray, rng: np.random.Generator) -> n
     return keys[seg] * (1 - u[:, None]) + keys[seg + 1] * u[:, None]
 
 
-def _upper(kind: str, t: np.ndarray, rng: np.random.Generator, base: _Pose) -> _Pose:
-    """Arm (and spine) angles; ``natural`` keeps whatever the lower behaviour swings."""
+def _upper(kind: str, t: np.ndarray, rng: np.random.Generator, base: _Pose, arms: str) -> _Pose:
+    """Arm (and spine) angles; ``natural`` keeps whatever the lower behaviour swings; ``arms``
+    names the :data:`ARM_RANGES` of reaches; "wide" also lets each carrying arm leave the
+    shared path by its own grip and rotation."""
     if kind == "natural":
         return base
     pose = _Pose({j: base.angles[j].copy() for j in BODY_JOINTS}, base.root_vel, base.yaw_rate)
@@ -236,8 +246,7 @@ def _upper(kind: str, t: np.ndarray, rng: np.random.Generator, base: _Pose) -> _
             if keys is not None and both_hands:
                 keys = keys + rng.normal(0.0, 0.12, keys.shape)
             else:
-                keys = np.column_stack([rng.uniform(-0.5, 2.4, n), rng.uniform(0.0, 1.4, n),
-                                        rng.uniform(-0.6, 0.6, n), rng.uniform(0.0, 1.6, n)])
+                keys = np.column_stack([rng.uniform(lo, hi, n) for lo, hi in ARM_RANGES[arms]])
             keys[[0, -1]] = (0.2, 0.1, 0.0, 0.3)
             path = _smooth_keys(t, keys, rng)
             _set(pose, f"{s}_Shoulder", flex=path[:, 0], abduct=path[:, 1], twist=path[:, 2])
@@ -252,8 +261,13 @@ def _upper(kind: str, t: np.ndarray, rng: np.random.Generator, base: _Pose) -> _
         path = _smooth_keys(t, np.column_stack([rng.uniform(*flex, n), rng.uniform(*elbow, n),
                                                 rng.uniform(*abduct, n)]), rng)
         for s in ("L", "R"):
-            _set(pose, f"{s}_Shoulder", flex=path[:, 0], abduct=path[:, 2], twist=-0.3 * path[:, 2])
-            _set(pose, f"{s}_Elbow", flex=path[:, 1])
+            arm, twist = path, 0.0
+            if arms == "wide":
+                own = _smooth_keys(t, np.column_stack([rng.normal(0.0, 0.15, (n, 3)),
+                                                       rng.uniform(-0.5, 0.5, n)]), rng)
+                arm, twist = path + own[:, :3], own[:, 3]
+            _set(pose, f"{s}_Shoulder", flex=arm[:, 0], abduct=arm[:, 2], twist=-0.3 * arm[:, 2] + twist)
+            _set(pose, f"{s}_Elbow", flex=np.maximum(arm[:, 1], 0.0))
     else:  # wave with one hand overhead, the other hanging
         s = rng.choice(["L", "R"])
         ph = 2 * np.pi * rng.uniform(1.0, 2.0) * t
@@ -291,14 +305,17 @@ def _forward_kinematics(offsets: np.ndarray, pose: _Pose, fps: float) -> np.ndar
 def procedural_motion(duration: float = 10.0, *, fps: float = 50.0, seed: int = 0,
                       segment_seconds: tuple[float, float] = (3.0, 7.0), noise: float = 0.0,
                       lower: tuple[str, ...] = LOWER_BEHAVIOURS,
-                      upper: tuple[str, ...] = UPPER_BEHAVIOURS) -> HumanMotion:
+                      upper: tuple[str, ...] = UPPER_BEHAVIOURS, arms: str = "everyday") -> HumanMotion:
     """One clip of ``duration`` s: random behaviour segments on a randomly shaped body.
 
     ``noise`` adds i.i.d. Gaussian jitter (m) to every joint, like marker noise in mocap.
+    ``arms`` ("everyday" or "wide") picks the :data:`ARM_RANGES` of the arm behaviours.
     """
     bad = [b for b in lower if b not in LOWER_BEHAVIOURS] + [b for b in upper if b not in UPPER_BEHAVIOURS]
     if bad:
         raise ValueError(f"unknown behaviour(s) {bad}; lower: {LOWER_BEHAVIOURS}, upper: {UPPER_BEHAVIOURS}")
+    if arms not in ARM_RANGES:
+        raise ValueError(f"arms must be one of {tuple(ARM_RANGES)}, got {arms!r}")
     if duration <= 0 or fps <= 0 or noise < 0:
         raise ValueError(f"need duration > 0, fps > 0, noise >= 0; got {duration}, {fps}, {noise}")
     rng = np.random.default_rng(seed)
@@ -309,7 +326,7 @@ def procedural_motion(duration: float = 10.0, *, fps: float = 50.0, seed: int = 
     while start < t[-1]:
         length = rng.uniform(*segment_seconds)
         kinds = (str(rng.choice(lower)), str(rng.choice(upper)))
-        seg = _upper(kinds[1], t, rng, _posture(_lower(kinds[0], t, rng), t, rng))
+        seg = _upper(kinds[1], t, rng, _posture(_lower(kinds[0], t, rng), t, rng), arms)
         names.append("+".join(kinds))
         if pose is None:
             pose = seg
@@ -325,6 +342,7 @@ def procedural_motion(duration: float = 10.0, *, fps: float = 50.0, seed: int = 
 
 
 def procedural_dataset(num_clips: int, duration: float = 10.0, *, fps: float = 50.0,
-                       seed: int = 0, noise: float = 0.0) -> list[HumanMotion]:
+                       seed: int = 0, noise: float = 0.0, arms: str = "everyday") -> list[HumanMotion]:
     """``num_clips`` clips with seeds ``seed, seed+1, ...`` (disjoint seeds = held-out data)."""
-    return [procedural_motion(duration, fps=fps, seed=seed + k, noise=noise) for k in range(num_clips)]
+    return [procedural_motion(duration, fps=fps, seed=seed + k, noise=noise, arms=arms)
+            for k in range(num_clips)]
