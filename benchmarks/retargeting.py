@@ -28,7 +28,6 @@ import datetime
 import os
 import platform
 import shlex
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -49,6 +48,7 @@ from jaeger_marl.motion.sources.holosoma import fetch_omomo, load_omomo
 from jaeger_marl.motion.sources.procedural import procedural_motion
 from jaeger_marl.motion.streaming import StreamingRetargeter
 from jaeger_marl.robots import ROBOT_NAMES, get_robot
+from provenance import git_revision
 
 HERE = Path(__file__).resolve().parent
 HELD_OUT_SEED = 10_000  # the shipped MLPs were trained on procedural seeds 0..239
@@ -202,8 +202,8 @@ def verdicts(rows: list[Row], timing: dict, smooth_name: str) -> list[str]:
                f"method step incl. heading/6D root (table) {mlp.batched_fps / 1e6:.2f} M frames/s")
     for name in ik.errors:
         r = mlp.errors[name] / ik.errors[name]
-        out.append(f"MLP error / IK error on {name}: {r:.2f} (<= 1.05: {ok(r <= TARGETS['error_ratio'])}); "
-                   f"vs IK + smoothness {mlp.errors[name] / ik_s.errors[name]:.2f}")
+        out.append(f"MLP error / IK error on {name}: {r:.3f} (<= 1.05: {ok(r <= TARGETS['error_ratio'])}); "
+                   f"vs IK + smoothness {mlp.errors[name] / ik_s.errors[name]:.3f}")
     s = ik.shoulder_d2.mean() / mlp.shoulder_d2.mean()
     s2 = ik_s.shoulder_d2.mean() / mlp.shoulder_d2.mean()
     out.append(f"shoulder smoothness IK / MLP on {smooth_name}: {s:.1f}x (>= 2x: {ok(s >= TARGETS['smooth_ratio'])}); "
@@ -284,14 +284,9 @@ def main(argv=None) -> int:
     command = "python benchmarks/retargeting.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     sets, smooth_name = datasets(args.cache, not args.no_omomo)
     names = ROBOT_NAMES if args.robot == "all" else (args.robot,)
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                             cwd=HERE).stdout.strip()
-    except OSError:
-        rev = "?"
     lines = ["# Retargeting: speed, accuracy, smoothness (JAEGER Tables retargeting / smoothness)", "",
              f"- command: `{command.strip()}`",
-             f"- date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; git {rev}",
+             f"- date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; git {git_revision()}",
              f"- machine: {machine()}; torch threads 1",
              f"- IK: {args.ik_iterations} Adam iterations per clip (all frames in one batch); per-frame time = "
              f"one frame solved from scratch, mean of {args.ik_timing_frames} frames",

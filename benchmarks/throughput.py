@@ -23,7 +23,6 @@ import itertools
 import os
 import platform
 import shlex
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -36,6 +35,7 @@ import numpy as np
 
 from jaeger_marl.robots import ROBOT_NAMES, get_robot
 from jaeger_marl.sim import BatchSim, Randomization
+from provenance import git_revision
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_OUT = HERE / "results" / "throughput.md"
@@ -500,17 +500,6 @@ def machine() -> str:
         pass
     usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return f"{cpu}, {os.cpu_count()} logical cores ({usable} usable)"
-
-
-def git_revision() -> str:
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, check=True,
-                             capture_output=True, text=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "jaeger_marl"], cwd=HERE,
-                               check=True, capture_output=True, text=True).stdout.strip()
-        return rev + (" (jaeger_marl/ modified)" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def header(args: argparse.Namespace, command: str) -> list[str]:
