@@ -143,10 +143,11 @@ def _train(args: argparse.Namespace) -> int:
     pairs = pairs_from_clips(clips)
     print(f"{pairs.num_frames} IK-teacher pairs from {len(motions)} motions", flush=True)
     # seeds after the labelled procedural clips': no clip is in both sets
-    extra = procedural_dataset(args.unlabelled_procedural, args.clip_seconds,
-                               seed=args.seed + args.procedural, arms="wide")
-    unlabelled = pose_inputs(robot, extra)
-    if extra:
+    unlabelled = None
+    if args.unlabelled_procedural > 0:
+        extra = procedural_dataset(args.unlabelled_procedural, args.clip_seconds,
+                                   seed=args.seed + args.procedural, arms="wide")
+        unlabelled = pose_inputs(robot, extra)
         print(f"{len(unlabelled)} unlabelled poses from {len(extra)} procedural clips", flush=True)
     info = {"command": _command_line("train-retargeter", args)}
     mlp = train_mlp(robot, pairs, config, info=info, log=lambda s: print(s, flush=True),
