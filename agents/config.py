@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import ast
+import json
 import tomllib
 from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
@@ -99,7 +100,9 @@ class TrainConfig:
     recipe: str = "rl"
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """Plain JSON data, as ``config.json`` holds it (tuples become lists): a run's config
+        compares equal to the one rebuilt from its ``config.json`` when it is resumed."""
+        return json.loads(json.dumps(asdict(self)))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":

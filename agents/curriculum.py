@@ -24,12 +24,14 @@ its own transformer memory (see :mod:`.policy`), and read back by :class:`BaseKL
 
 from __future__ import annotations
 
+from typing import Callable, Optional
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.trainers import DefaultOptimizationStepper, TrainerHookBase
 
 from .config import CurriculumConfig
-from .policy import ActorCritic
+from .policy import ActorCritic, memory_keys
 
 STAGES = ("base", "init", "rl")
 BASE = "base"  # the companion prefix of the frozen base policy
@@ -134,9 +136,13 @@ class Curriculum(TrainerHookBase):
     """The stage machine (``post_steps``), its metric (``pre_steps_log``) and its checkpoint state."""
 
     def __init__(self, cfg: CurriculumConfig, policy: ActorCritic, task, stepper: StageStepper,
-                 companions: dict, total_frames: int, full_amplitude: float):
-        """``cfg`` must have passed :func:`check_curriculum` (MappoRun checks it first)."""
+                 companions: dict, total_frames: int, full_amplitude: float,
+                 carrier: Callable[[], Optional[TensorDictBase]] = lambda: None):
+        """``cfg`` must have passed :func:`check_curriculum` (MappoRun checks it first).
+        ``carrier``: the collector's next root (None before collection), whose memories the
+        base snapshot resets."""
         self.cfg, self.policy, self.task, self.stepper = cfg, policy, task, stepper
+        self.carrier = carrier
         self.companions, self.total_frames, self.full_amplitude = companions, total_frames, full_amplitude
         self.trainer = None
         self.index, self.stage_start = 0, 0
@@ -164,12 +170,23 @@ class Curriculum(TrainerHookBase):
             if snapshot_base:  # pi_base := the lower body's policy as the base stage left it
                 base = self.companions[BASE]
                 base.module[0].module.load_state_dict(self.policy.nets[transformer].state_dict())
+                self._continue_base_memory()
             self.stepper.ppo_actors = set()
             self.stepper.aux = {"imitation_upper": UpperImitation(self.policy, self.task, self.cfg.mse_coeff),
                                 "kl_base": BaseKL(self.policy, self.cfg.kl_coeff)}
         else:
             self.stepper.ppo_actors = None
             self.stepper.aux = {}
+
+    def _continue_base_memory(self) -> None:
+        """The companion's memory was built by its network before the snapshot, and a memory
+        cannot be shared between networks: the new base continues from the memory of the
+        network it copies, so from its first step it acts exactly as that network."""
+        carrier = self.carrier()
+        if carrier is None:
+            return
+        for own, base in zip(memory_keys(), memory_keys(BASE)):
+            carrier.get(base).copy_(carrier.get(own))
 
     def __call__(self) -> None:
         if self.index == len(self.cfg.stages) - 1:

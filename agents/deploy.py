@@ -19,15 +19,15 @@ class DeployedPolicy:
         self.upper, self.lower = upper.eval(), lower.eval()
         self.upper_idx, self.lower_idx = upper_idx, lower_idx
         self.default_pose, self.action_scale = default_pose, action_scale
-        shape = lower.transformer.memory_shape()
-        self._memory = torch.zeros(1, *shape)
-        self._valid = torch.zeros(1, shape[0], dtype=torch.bool)
         self.actions = np.zeros(len(default_pose), dtype=np.float32)
+        self.reset()
 
     def reset(self) -> None:
-        """A new episode: forget the memory."""
-        self._memory.zero_()
-        self._valid.zero_()
+        """A new episode: forget the memory. Fresh tensors, not an in-place zeroing: the memory
+        :meth:`act` leaves is an inference tensor, which cannot be changed outside inference mode."""
+        shape = self.lower.transformer.memory_shape()
+        self._memory = torch.zeros(1, *shape)
+        self._valid = torch.zeros(1, shape[0], dtype=torch.bool)
 
     @torch.inference_mode()
     def act(self, upper_obs: np.ndarray, lower_obs: np.ndarray) -> np.ndarray:

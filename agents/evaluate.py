@@ -2,12 +2,15 @@
 
 Every world runs one episode of ``seconds`` with deterministic actions (the Gaussian means), on
 the clips held out from training when the policy was trained on the ``train`` split; an error is
-averaged over the frames a robot is still up, then over robots. Root mode:
+averaged over the frames a robot is still up and its episode still running, then over robots. Root mode:
 E_root_lin_vel = ||v_cmd,xy - v_xy|| in the heading frame (m/s), E_root_ang_vel = |yaw-rate error|
 (rad/s), E_upper_j = mean |q_ref - q| over upper joints (rad). Pose mode adds the root velocity,
-height, roll, pitch and yaw errors and E_lower_j. ``survival`` is the fraction of robots that did
-not fall before ``seconds``; ``mean_return`` the shared reward summed over each robot's episode (up
-to and including the step it fell on), averaged over robots.
+height, roll, pitch and yaw errors and E_lower_j. A robot's episode ends when it falls, after
+``seconds``, or in pose mode when its clip ends (pose episodes start anywhere up to a second before
+a clip's end); it is not scored afterwards, since nothing resets it. ``survival`` is the fraction of
+robots that did not fall before their episode ended; ``mean_survival_s`` their mean time up;
+``mean_return`` the shared reward summed over each robot's episode (the step it fell on
+included), averaged over robots.
 """
 
 from __future__ import annotations
@@ -62,7 +65,8 @@ def evaluate(cfg: TrainConfig, actor: Optional[Callable[[TensorDictBase], Tensor
     names = ROOT_METRICS if task.config.mode == "root" else POSE_METRICS
     sums = {k: np.zeros(episodes) for k in names}
     frames, returns = np.zeros(episodes), np.zeros(episodes)
-    alive = np.ones(episodes, dtype=bool)
+    running = np.ones(episodes, dtype=bool)  # episode not over: not fallen, not cut short
+    fell = np.zeros(episodes, dtype=bool)
     action_shape = {g: env.full_action_spec[g, "action"].shape for g in ("upper", "lower")}
     td = env.reset()
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -73,18 +77,20 @@ def evaluate(cfg: TrainConfig, actor: Optional[Callable[[TensorDictBase], Tensor
             else:
                 td = actor(td)
             td = env.step(td)
-            returns += np.where(alive, task.reward, 0.0)
-            alive &= ~task.terminated
+            returns += np.where(running, task.reward, 0.0)
+            fell |= running & task.terminated
+            up = running & ~task.terminated  # this frame is scored, the last one of a cut-short episode too
             for k, v in frame_errors(task).items():
-                sums[k] += np.where(alive, v, 0.0)
-            frames += alive
-            if not alive.any() or task.truncated.all():
+                sums[k] += np.where(up, v, 0.0)
+            frames += up
+            running = up & ~task.truncated
+            if not running.any():
                 break
             td = step_mdp(td)
     env.close()
     up = frames > 0
     result = {k: float((sums[k][up] / frames[up]).mean()) if up.any() else float("nan") for k in names}
-    result["survival"] = float(alive.mean())
+    result["survival"] = float(1.0 - fell.mean())
     result["mean_survival_s"] = float(frames.mean() * task.dt)
     result["mean_return"] = float(returns.mean())
     return result

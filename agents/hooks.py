@@ -165,7 +165,8 @@ class TrainingStats(StatelessHook):
         if done.any():
             stats["episode_return"] = info["episode_return"][done].mean().item()
             stats["episode_length"] = info["episode_length"][done].mean().item()
-        stats["reward_per_step"] = batch.get(("next", "reward")).mean().item()
+        # the env's shared reward (each group holds it); the root one is scaled for the critic
+        stats["reward_per_step"] = batch.get(("next", "upper", "reward")).mean().item()
         term_means = info["reward_terms"].reshape(-1, len(self.reward_term_names)).mean(0).tolist()
         stats.update({f"reward/{name}": value for name, value in zip(self.reward_term_names, term_means)})
         stats["diverged"] = info["diverged"].mean().item()

@@ -4,15 +4,20 @@ TensorBoard. Implements the part of TorchRL's logger interface the Trainer calls
 from __future__ import annotations
 
 import csv
+import shutil
 from pathlib import Path
 
 
 class RunLogger:
-    def __init__(self, run_dir: str | Path):
+    def __init__(self, run_dir: str | Path, fresh: bool = True):
+        """``fresh``: a new run, whose logs replace any left in ``run_dir`` by a run killed before
+        its first checkpoint; otherwise (a resumed run) the logs are continued."""
         self.dir = Path(run_dir)
         self.csv_path = self.dir / "metrics.csv"
-        new = not self.csv_path.exists()
-        self._file = self.csv_path.open("a", newline="")
+        if fresh:
+            shutil.rmtree(self.dir / "tensorboard", ignore_errors=True)
+        new = fresh or not self.csv_path.exists()
+        self._file = self.csv_path.open("w" if new else "a", newline="")
         self._csv = csv.writer(self._file)
         if new:
             self._csv.writerow(["frames", "metric", "value"])

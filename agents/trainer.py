@@ -45,10 +45,11 @@ def run_name(cfg: TrainConfig) -> str:
 
 
 def fresh_run_dir(cfg: TrainConfig) -> Path:
-    """``run_dir/<name>``, or ``<name>-2``, ``-3``, ... if taken: a new run never lands in an old one."""
+    """``run_dir/<name>``, or ``<name>-2``, ``-3``, ... if taken: a new run never lands in an old
+    one, finished, killed before its first checkpoint, or of another recipe (rsl_rl's)."""
     base = Path(cfg.run.run_dir) / run_name(cfg)
     candidate, k = base, 1
-    while (candidate / "checkpoints" / "last.pt").exists():
+    while candidate.exists():
         k += 1
         candidate = base.with_name(f"{base.name}-{k}")
     return candidate
@@ -120,6 +121,13 @@ class MappoRun:
         self.companions = {BASE: self.policy.frozen_copy(BASE, (self.policy.transformer,))} if with_base else {}
         for module in (*self.policy.modules().values(), *self.companions.values()):
             module.to(cfg.run.device)
+        # The curriculum sets the task's knobs for its first stage before the collector's first
+        # reset, so the first episodes already start as that stage has them.
+        self.stepper = StageStepper()
+        curriculum = Curriculum(cfg.curriculum, self.policy, self.env.base_env.task, self.stepper,
+                                self.companions, cfg.run.total_frames,
+                                full_amplitude=cfg.task.get("amplitude_scale", 1.0),
+                                carrier=lambda: getattr(self.collector, "_carrier", None))
         # return_same_td: every hook is done with a batch before the next one is collected into
         # the same buffers, so the collector's defensive copy of each batch (~90 MB at N = 64)
         # is skipped.
@@ -128,10 +136,9 @@ class MappoRun:
                                    device=cfg.run.device, auto_register_policy_transforms=False,
                                    return_same_td=True)
         self.loss = GroupPPOLoss(self.policy, ppo)
-        self.stepper = StageStepper()
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=ppo.lr, betas=tuple(ppo.betas),
                                           fused=True)
-        self.logger = RunLogger(self.dir)
+        self.logger = RunLogger(self.dir, fresh=saved is None)
         self.trainer = Trainer(collector=self.collector, total_frames=cfg.run.total_frames, frame_skip=1,
                                optim_steps_per_batch=ppo.num_minibatches, loss_module=self.loss,
                                optimizer=self.optimizer,
@@ -147,9 +154,7 @@ class MappoRun:
             "advantage": AdvantageHook(make_gae(self.policy, ppo), scale),
             "minibatches": MinibatchIterator(ppo.num_minibatches, seed=cfg.run.seed),
             "training_stats": TrainingStats(self.env.base_env.reward_term_names),
-            "curriculum": Curriculum(cfg.curriculum, self.policy, self.env.base_env.task, self.stepper,
-                                     self.companions, cfg.run.total_frames,
-                                     full_amplitude=cfg.task.get("amplitude_scale", 1.0)),
+            "curriculum": curriculum,
             "checkpointer": Checkpointer(self, cfg.run.checkpoint_every_frames),
         }
         if cfg.run.max_minutes > 0:

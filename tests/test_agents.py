@@ -16,7 +16,7 @@ import pytest
 import torch
 from torchrl.envs.utils import step_mdp
 
-from jaeger_marl.agents.config import load_config
+from jaeger_marl.agents.config import TrainConfig, load_config
 from jaeger_marl.agents.evaluate import ROOT_METRICS, evaluate
 from jaeger_marl.agents.mappo import GroupPPOLoss, make_gae, shared_reward
 from jaeger_marl.agents.networks import GatedTransformerXL, GTrXLBlock, LowerActor, MLPActor
@@ -100,6 +100,24 @@ def test_worlds_do_not_share_memory():
     loc2 = actor(obs, memory2, valid)[0]
     torch.testing.assert_close(loc2[[0, 2]], loc[[0, 2]])
     assert not torch.allclose(loc2[1], loc[1])
+
+
+def test_logged_reward_per_step_is_the_env_reward_not_the_critics_scaled_one():
+    from tensordict import TensorDict
+
+    from jaeger_marl.agents.hooks import TrainingStats
+
+    n, t = 2, 3
+    env_reward = torch.arange(n * t, dtype=torch.float32).reshape(n, t, 1, 1)
+    batch = TensorDict({"next": {
+        "done": torch.zeros(n, t, 1, dtype=torch.bool),
+        "reward": env_reward[:, :, 0] / 100.0,  # what AdvantageHook leaves at the root
+        "upper": {"reward": env_reward}, "lower": {"reward": env_reward},
+        "info": {"episode_return": torch.zeros(n, t), "episode_length": torch.zeros(n, t),
+                 "diverged": torch.zeros(n, t), "reward_terms": torch.ones(n, t, 2)}}}, batch_size=[n, t])
+    stats = TrainingStats(("a", "b"))(batch)
+    assert stats["reward_per_step"] == pytest.approx(env_reward.mean().item())
+    assert stats["reward/a"] == stats["reward/b"] == 1.0
 
 
 def test_mlp_actor_shapes_and_initial_std():
@@ -274,6 +292,20 @@ def test_a_checkpoint_from_before_a_new_setting_still_resumes(tmp_path):
     resumed.close()
 
 
+def test_a_run_with_tuple_task_settings_resumes_from_its_config_json(tmp_path):
+    """``--set "task.lin_vel_x=(0.0, 0.5)"`` is a tuple; config.json stores a list. Resuming from
+    config.json (what ``train --resume`` does) must see the same config."""
+    cfg = tiny_config("run.total_frames=64", "task.lin_vel_x=(0.0, 0.5)")
+    run = MappoRun(cfg, tmp_path / "a", progress_bar=False)
+    run.train()
+    run.close()
+    saved = TrainConfig.from_dict(json.loads((tmp_path / "a" / "config.json").read_text()))
+    resumed = MappoRun(saved, tmp_path / "a", progress_bar=False, resume=True)
+    assert resumed.trainer.collected_frames == 64
+    assert tuple(resumed.env.base_env.task.config.lin_vel_x) == (0.0, 0.5)
+    resumed.close()
+
+
 # -------------------------------------------------------------------------------- config
 @pytest.mark.parametrize("setting, message", [("run.update_threads=-1", "run.update_threads must be >= 0"),
                                               ("run.torch_threads=0", "run.torch_threads must be >= 1")])
@@ -305,6 +337,42 @@ def test_overrides_reach_the_task():
     assert env.base_env.task.config.terrain == "rough"
     assert env.observation_spec["upper", "observation"].shape[-1] == 4 * env.base_env.task.obs_dim
     env.close()
+
+
+def test_deployed_policy_acts_as_the_training_modules_across_episode_resets():
+    """DeployedPolicy (plain torch, its own memory) gives the deterministic actions of the
+    training modules step by step, and its reset() after acting starts a new episode cleanly."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from jaeger_marl.agents.deploy import DeployedPolicy
+
+    torch.manual_seed(0)
+    cfg = tiny_config("task.episode_length_s=0.3")
+    env = make_env(cfg, num_worlds=1)
+    task, robot = env.base_env.task, env.base_env.task.robot
+    policy = build_policy(env, cfg.model)
+    for net in policy.nets.values():  # weights far from the initialisation, so memory matters
+        for p in net.parameters():
+            p.data.add_(0.3 * torch.randn_like(p))
+    deployed = DeployedPolicy(policy.nets["upper"], policy.nets["lower"], robot.upper_idx,
+                              robot.lower_idx, robot.default_pose, robot.action_scale)
+    td, resets, worst = env.reset(), 0, 0.0
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(40):
+            targets = deployed.targets(task.upper_obs[0].copy(), task.lower_obs[0].copy())
+            td = policy.acting(td)
+            action = np.zeros(robot.num_dof, dtype=np.float32)
+            for g, idx in (("upper", robot.upper_idx), ("lower", robot.lower_idx)):
+                action[idx] = td[g, "action"][0, 0].numpy()
+            expected = robot.default_pose + robot.action_scale * np.clip(action, -1.0, 1.0)
+            worst = max(worst, float(np.abs(targets - expected).max()))
+            td, following = env.step_and_maybe_reset(td)
+            if td["next", "done"].any():
+                deployed.reset()
+                resets += 1
+            td = following
+    env.close()
+    assert resets >= 2 and worst < 1e-5
 
 
 # ------------------------------------------------------------------------------ evaluation
@@ -342,6 +410,34 @@ def test_evaluation_return_sums_the_reward_until_the_fall(monkeypatch):
     assert result["mean_return"] == pytest.approx(expected.mean())
 
 
+def test_pose_evaluation_stops_scoring_a_robot_when_its_clip_ends(monkeypatch):
+    """A pose episode also ends with its clip (truncated); nothing resets the robot, so its later
+    frames, which track a frozen last frame, must not count, and it has not fallen."""
+    import jaeger_marl.agents.evaluate as evaluation
+
+    cfg = tiny_config("run.mode=pose", "task.max_roll_pitch=100.0", "task.min_base_height=-100.0")
+    seen, frame_errors = [], evaluation.frame_errors
+
+    def recording(task):
+        errors = frame_errors(task)
+        seen.append((task.truncated.copy(), task.terminated.copy(), errors["E_lower_j"], task.dt))
+        return errors
+
+    monkeypatch.setattr(evaluation, "frame_errors", recording)
+    result = evaluation.evaluate(cfg, None, episodes=6, seconds=6.0, seed=1)
+    running, frames, sums = np.ones(6, dtype=bool), np.zeros(6), np.zeros(6)
+    for truncated, terminated, error, dt in seen:
+        assert not terminated.any()  # falls are switched off
+        frames += running
+        sums += np.where(running, error, 0.0)
+        running &= ~truncated
+    assert not running.all()  # some clip ended before the 6 s: the cut-off is exercised
+    assert result["survival"] == 1.0
+    assert result["mean_survival_s"] == pytest.approx(frames.mean() * dt)
+    assert result["mean_survival_s"] < 6.0 - dt
+    assert result["E_lower_j"] == pytest.approx((sums / frames).mean())
+
+
 def test_cli_train_eval_play(tmp_path, capsys):
     from jaeger_marl.cli import main
 
@@ -372,3 +468,18 @@ def test_default_run_directories_never_collide(tmp_path):
     first.close()
     assert first.dir == tmp_path / "h1-root-rl-quick-s0"
     assert fresh_run_dir(cfg) == tmp_path / "h1-root-rl-quick-s0-2"
+    killed = tmp_path / "h1-root-rl-quick-s0-2"  # a run killed before its first checkpoint
+    killed.mkdir()
+    (killed / "metrics.csv").write_text("frames,metric,value\n64,old,1\n")
+    assert fresh_run_dir(cfg) == tmp_path / "h1-root-rl-quick-s0-3"
+
+
+def test_a_new_run_in_a_killed_runs_directory_starts_its_logs_afresh(tmp_path):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "metrics.csv").write_text("frames,metric,value\n999,stale,1\n")
+    run = MappoRun(tiny_config("run.total_frames=64"), run_dir, progress_bar=False)
+    run.train()
+    run.close()
+    rows = (run_dir / "metrics.csv").read_text().splitlines()
+    assert rows[0] == "frames,metric,value" and not any("stale" in r for r in rows) and len(rows) > 1

@@ -100,6 +100,19 @@ def test_base_stage_trains_only_the_lower_body_with_the_upper_body_held(tmp_path
     assert not metric_rows(tmp_path / "run", "loss_objective_upper")
 
 
+def test_the_first_episodes_already_start_as_the_base_stage_has_them(tmp_path):
+    """The collector's first reset comes after the curriculum set the base stage's knobs: in pose
+    mode the upper body starts, and is referenced, at the default pose."""
+    run = MappoRun(tiny("jaeger", "run.mode=pose"), tmp_path / "run", progress_bar=False)
+    task = run.env.base_env.task
+    up, default = task.robot.upper_idx, task.robot.default_pose[task.robot.upper_idx]
+    first = run.collector._carrier["upper", "observation"][:, 0, -task.obs_dim:].numpy()
+    np.testing.assert_allclose(first[:, task.reference_slice][:, up], np.broadcast_to(default, (len(first), len(up))),
+                               atol=1e-6)
+    np.testing.assert_allclose(task.sim.joint_pos[:, up], np.broadcast_to(default, (len(first), len(up))), atol=1e-9)
+    run.close()
+
+
 def test_init_stage_snapshots_the_base_and_fits_the_upper_body(tmp_path):
     cfg = tiny("jaeger", "run.total_frames=1280", "curriculum.base_fraction=0.1",
                "curriculum.init_fraction=0.85", "ppo.lr=3e-3")
@@ -115,11 +128,19 @@ def test_init_stage_snapshots_the_base_and_fits_the_upper_body(tmp_path):
             seen["amplitude"] = task.config.amplitude_scale
             seen["hold"] = task.config.hold_upper_default
 
+    def first_init_batch(batch):  # collected after the snapshot, before any init update
+        if curriculum.stage == "init" and "batch" not in seen:
+            seen["batch"] = batch.select(("base", "lower", "loc"), ("lower", "loc")).clone()
+
     run.trainer.register_op("post_steps", watch)
+    run.trainer.register_op("pre_steps_log", first_init_batch)
     run.train()
     run.close()
     for k, v in seen["base"].items():  # the base is the lower actor as the base stage left it
         torch.testing.assert_close(v, seen["lower"][k], rtol=0, atol=0)
+    # ... and it acts as that actor from its first step: it continues that actor's memory
+    torch.testing.assert_close(seen["batch"]["base", "lower", "loc"], seen["batch"]["lower", "loc"],
+                               rtol=0, atol=0)
     assert seen["amplitude"] == 0.5 and seen["hold"] is False
     imitation = [v for _, v in metric_rows(tmp_path / "run", "loss_imitation_upper")]
     assert len(imitation) >= 10 and np.mean(imitation[-3:]) < 0.7 * np.mean(imitation[:3])
