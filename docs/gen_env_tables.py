@@ -381,6 +381,8 @@ CONFIG_TEXT = {
     "reward_weights": "weight overrides by term name; 0 removes a term",
     "randomization": "`\"paper\"`, `\"off\"`, a `Randomization`, or a dict of overrides",
     "terrain": "`\"flat\"` or `\"rough\"`",
+    "terrain_seed": "seed of the rough heightfield (part of the env's definition, like the robot: "
+                    "`reset(seed=...)` does not change it)",
     "nthread": "MuJoCo rollout threads (1 = the calling thread)",
 }
 

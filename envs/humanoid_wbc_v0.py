@@ -85,7 +85,6 @@ class HumanoidWbcParallelEnv(ParallelEnv):
         if seed is not None:
             self.task.seed(seed)
         self.task.reset()
-        self.task.sim.diverged[:] = False
         self.agents = list(AGENTS)
         return self._observations(), self._infos()
 

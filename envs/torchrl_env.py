@@ -43,6 +43,8 @@ class HumanoidWbcTorchEnv(EnvBase):
                  device: str | torch.device = "cpu", seed: Optional[int] = None, **config: Any):
         super().__init__(device=device, batch_size=torch.Size([num_worlds]))
         self.task = WbcTask(robot, num_worlds, TaskConfig.from_kwargs(mode=mode, **config), seed=seed)
+        if seed is not None:  # the first reset() then draws what set_seed(seed) + reset() draws
+            self.task.seed(seed)
         r = self.task.robot
         self.groups = {"upper": r.upper_idx, "lower": r.lower_idx}
         self._actions = np.zeros((num_worlds, r.num_dof))
@@ -132,11 +134,15 @@ class HumanoidWbcTorchEnv(EnvBase):
         return _new_tensordict(out, batch_size=self.batch_size, device=self.device)
 
     def _reset(self, tensordict: Optional[TensorDictBase] = None, **kwargs) -> TensorDictBase:
-        mask = None if tensordict is None else tensordict.get("_reset", None)
-        if mask is None:
+        """All worlds, or those flagged by any of the reset keys given (the root's ``"_reset"``
+        or a group's: a world's agents live and reset together)."""
+        masks = [] if tensordict is None else [
+            mask.reshape(self.num_worlds, -1).any(-1) for mask in
+            (tensordict.get(key, None) for key in self.reset_keys) if mask is not None]
+        if not masks:
             self.task.reset()
         else:
-            self.task.reset(np.flatnonzero(mask.reshape(self.num_worlds, -1).any(-1).cpu().numpy()))
+            self.task.reset(np.flatnonzero(torch.stack(masks).any(0).cpu().numpy()))
         return self._output(with_reward=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -162,7 +168,8 @@ class HumanoidWbcTorchEnv(EnvBase):
         env knows: its step output is complete and every output covers all worlds. The next root
         is the step output without the rewards, or the reset output where worlds finished, plus
         the input's keys the env does not produce (actions, a policy's extras) carried over, and
-        zeroed in the finished worlds, as TorchRL's generic step_mdp and partial-reset merge do.
+        zeroed in the finished worlds, as TorchRL's generic step_mdp and partial-reset merge do
+        (when every world finished, TorchRL's merge is an update, which keeps them as they are).
         That generic path masks every leaf against a reset output and costs about as much again
         as the env's own output; it still serves partial or overridden steps and post-step hooks."""
         if ("_step" in tensordict.keys() or "next" in tensordict.keys()
@@ -181,8 +188,9 @@ class HumanoidWbcTorchEnv(EnvBase):
         done = step.get("done").view(-1)
         self.task.reset(finished)
         following = self._output(with_reward=False)
+        everyone = finished.size == self.num_worlds  # TorchRL then merges by update: kept as they are
         for key, value in carried:
-            following.set(key, value.masked_fill(done.view(-1, *[1] * (value.ndim - 1)), 0))
+            following.set(key, value if everyone else value.masked_fill(done.view(-1, *[1] * (value.ndim - 1)), 0))
         return tensordict, following
 
     def _set_seed(self, seed: Optional[int]) -> None:

@@ -121,6 +121,7 @@ def test_missing_field_named(tmp_path, h1_library, field):
     ("root_quat", lambda a: a[:, :3]),          # not 4 columns
     ("dof_pos", lambda a: a[:, :-1]),           # a joint short
     ("root_pos", lambda a: a.reshape(-1)),      # not 2-D
+    ("fps", lambda a: np.full(2, 50.0)),        # neither one value nor one per clip
 ])
 def test_wrong_shape_named(tmp_path, h1_library, field, bad):
     fields = raw_fields(h1_library)

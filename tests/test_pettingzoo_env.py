@@ -3,9 +3,9 @@ checking, rendering, and interop (TorchRL's PettingZooWrapper, SuperSuit vector 
 
 from __future__ import annotations
 
+import pickle
 import warnings
 
-import cloudpickle
 import gymnasium
 import mujoco
 import numpy as np
@@ -242,6 +242,18 @@ def test_agents_end_together(make, how):
     assert env.agents == ["upper", "lower"]
 
 
+@pytest.mark.parametrize("kept", [["feet_height"], []])
+def test_infos_with_one_or_no_reward_term(make, kept):
+    """A weight of 0 removes a term, down to one term or none; the infos follow."""
+    from jaeger_marl.task.rewards import REWARD_NAMES
+
+    env = make(reward_weights={name: 0.0 for name in REWARD_NAMES if name not in kept})
+    env.reset(seed=0)
+    _, rewards, _, _, infos = env.step(zero_actions(env))
+    assert set(infos["upper"]) == {*(f"reward/{name}" for name in kept), "diverged", "episode_step"}
+    assert sum(infos["upper"][f"reward/{name}"] for name in kept) == pytest.approx(rewards["upper"])
+
+
 def test_infos_numeric_and_stable(make):
     env = make(mode="pose")
     _, infos = env.reset(seed=0)
@@ -300,7 +312,7 @@ def test_pickled_copy_continues_identically(make):
     rng = np.random.default_rng(5)
     for _ in range(3):
         env.step(sample_actions(env, rng))
-    copy = cloudpickle.loads(cloudpickle.dumps(env))
+    copy = pickle.loads(pickle.dumps(env))  # the standard library's: no closures anywhere
     try:
         for _ in range(5):
             actions = sample_actions(env, rng)

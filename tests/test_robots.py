@@ -6,6 +6,7 @@ handless). They are loaded without meshes, exactly as a user's file would be.
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 
 import mujoco
@@ -213,6 +214,9 @@ def test_from_mjcf_reproduces_builtin_h1_metadata():
     model = robot.spec().compile()
     np.testing.assert_allclose(model.actuator_forcerange[:, 1], h1.torque_limit)
     assert mujoco.mj_getTotalmass(model) == pytest.approx(mujoco.mj_getTotalmass(h1.spec().compile()))
+    # picklable (vector-env workers copy envs so), and the copy builds the same model
+    copied = pickle.loads(pickle.dumps(robot)).spec().compile()
+    np.testing.assert_array_equal(copied.actuator_gainprm, model.actuator_gainprm)
 
 
 def test_from_mjcf_robot_simulates():

@@ -489,6 +489,58 @@ def test_pose_mode_truncates_at_clip_end(tasks, duration):
 
 
 # ------------------------------------------------------------------------------ input checking
+def test_reset_rejects_masks_and_bad_indices_before_changing_anything(tasks):
+    task = tasks(n=3)
+    for _ in range(4):
+        task.step(np.zeros((3, task.robot.num_dof)))
+    before = {name: getattr(task, name).copy() for name in ("clip", "clip_time", "command", "steps")}
+    with pytest.raises(ValueError, match="boolean mask"):
+        task.reset(np.array([False, False, True]))
+    with pytest.raises(ValueError, match=r"indices must be in \[0, 3\)"):
+        task.reset([-1])
+    for name, value in before.items():
+        np.testing.assert_array_equal(getattr(task, name), value)
+
+
+def test_a_new_episode_is_not_flagged_diverged(tasks):
+    task = tasks(n=2)
+    task.sim.qvel[1] = 1e4
+    task.step(np.zeros((2, task.robot.num_dof)))
+    assert task.sim.diverged.tolist() == [False, True] and task.terminated[1]
+    task.reset([1])
+    assert not task.sim.diverged.any()
+
+
+def test_construction_seed_equals_reseeding(tasks):
+    """WbcTask(seed=s) starts where seed(s) + reset() does: what a front-end's reset(seed=s) or
+    TorchRL's set_seed(s) does, so every way of seeding gives the same rollout."""
+    built, reseeded = tasks(n=2, seed=11), tasks(n=2, seed=99)
+    reseeded.seed(11)
+    reseeded.reset()
+    for a, b in ((built.state, reseeded.state), (built.command, reseeded.command),
+                 (built.sim.friction, reseeded.sim.friction)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_rough_terrain_is_fixed_by_its_own_seed(tasks):
+    a, b = tasks(terrain="rough", seed=1), tasks(terrain="rough", seed=2)
+    c = tasks(terrain="rough", terrain_seed=1)
+    np.testing.assert_array_equal(a.sim.model.hfield_data, b.sim.model.hfield_data)
+    assert not np.array_equal(a.sim.model.hfield_data, c.sim.model.hfield_data)
+
+
+@pytest.mark.parametrize("kept", [["upper_dof_pos"], []])
+def test_one_or_no_reward_term_left_active(tasks, kept):
+    """A weight of 0 removes a term, down to one term or none."""
+    weights = {name: 0.0 for name in WEIGHTS if name not in kept}
+    task = tasks(reward_weights=weights)
+    task.step(np.zeros((1, task.robot.num_dof)))
+    assert list(task.reward_terms) == kept
+    values = task.world_reward_values(0)
+    assert isinstance(values, tuple) and len(values) == len(kept)
+    assert task.reward[0] == pytest.approx(sum(values))
+
+
 def test_unknown_config_key_names_it():
     with pytest.raises(TypeError, match="episode_lenght_s"):
         TaskConfig.from_kwargs(episode_lenght_s=3.0)

@@ -177,23 +177,27 @@ def test_partial_reset_only_resets_flagged_worlds(envs):
     torch.testing.assert_close(rows[[1, 3], :14], first[:, None].expand(2, 14, -1), rtol=0, atol=0)
 
 
-def test_step_and_maybe_reset_matches_torchrl_generic_path(envs):
+@pytest.mark.parametrize("config", [dict(num_worlds=6, seed=2),  # worlds fall one by one
+                                    dict(num_worlds=3, seed=0, episode_length_s=0.1, **DETERMINISTIC)])
+def test_step_and_maybe_reset_matches_torchrl_generic_path(envs, config):
     """The env's own step_and_maybe_reset gives what EnvBase's generic one gives, resets included,
     with keys the env does not produce (at the root and in a group, as a policy's extras are)
-    carried over, and zeroed in the finished worlds by both."""
+    carried over: zeroed in the finished worlds by both, except when every world finished
+    together (the second case: all episodes are cut short at once), where both keep them."""
     from torchrl.envs import EnvBase
 
-    fast, generic = envs(num_worlds=6, seed=2), envs(num_worlds=6, seed=2)
+    fast, generic = envs(**config), envs(**config)
+    n = fast.num_worlds
     td_fast, td_generic = fast.reset(), generic.reset()
     rng = np.random.default_rng(0)
     resets = 0
     for _ in range(80):
-        actions = {g: torch.as_tensor(rng.uniform(-1, 1, (6, 1, fast.groups[g].size)),
+        actions = {g: torch.as_tensor(rng.uniform(-1, 1, (n, 1, fast.groups[g].size)),
                                       dtype=torch.float32) for g in GROUPS}
         for td in (td_fast, td_generic):
             td.update({(g, "action"): a for g, a in actions.items()})
-            td.set("carried", torch.ones(6, 2))
-            td.set(("lower", "logits"), torch.full((6, 1, 3), 2.0))
+            td.set("carried", torch.ones(n, 2))
+            td.set(("lower", "logits"), torch.full((n, 1, 3), 2.0))
         out_fast, td_fast = fast.step_and_maybe_reset(td_fast)
         out_generic, td_generic = EnvBase._step_and_maybe_reset(generic, td_generic)
         assert set(out_fast.keys(True, True)) == set(out_generic.keys(True, True))
@@ -202,10 +206,31 @@ def test_step_and_maybe_reset_matches_torchrl_generic_path(envs):
         assert (td_fast == td_generic).all()
         finished = out_fast["next", "done"].squeeze(-1)
         resets += int(finished.sum())
-        assert (td_fast["carried"][finished] == 0).all() and (td_fast["carried"][~finished] == 1).all()
-        assert (td_fast["lower", "logits"][finished] == 0).all()
-        assert (td_fast["lower", "logits"][~finished] == 2).all()
+        zeroed = finished & ~finished.all()
+        assert (td_fast["carried"][zeroed] == 0).all() and (td_fast["carried"][~zeroed] == 1).all()
+        assert (td_fast["lower", "logits"][zeroed] == 0).all()
+        assert (td_fast["lower", "logits"][~zeroed] == 2).all()
     assert resets >= 3
+
+
+def test_a_reset_flagged_in_a_group_resets_only_that_world(envs):
+    """TorchRL may flag resets under a group's "_reset" (its reset_keys list them); a world's
+    agents live together, so the world is reset, and only it."""
+    env = envs(num_worlds=3, seed=4)
+    td = env.reset()
+    rng = np.random.default_rng(4)
+    for _ in range(4):
+        td = step_mdp(env.step(td.update(group_actions(env, rng, 0.3))))
+    assert ("lower", "_reset") in env.reset_keys
+    td.set(("lower", "_reset"), torch.tensor([False, True, False]).view(3, 1, 1))
+    env.reset(td)
+    assert env.task.steps.tolist() == [4, 0, 4]
+
+
+def test_construction_seed_equals_set_seed(envs):
+    built, reseeded = envs(num_worlds=2, seed=21), envs(num_worlds=2, seed=5)
+    reseeded.set_seed(21)
+    torch.testing.assert_close(built.reset()["state"], reseeded.reset()["state"], rtol=0, atol=0)
 
 
 def test_reset_without_mask_resets_everything(envs):

@@ -7,6 +7,8 @@ IMU (gyro, velocimeter, orientation) and per-foot sole position, velocity and ne
 
 from __future__ import annotations
 
+import functools
+
 import mujoco
 import numpy as np
 
@@ -134,7 +136,7 @@ def from_table(table: RobotTable) -> Robot:
     names = tuple(j.name for j in joints)
     return Robot(
         name=table.name,
-        spec_factory=lambda: build_spec(table),
+        spec_factory=functools.partial(build_spec, table),  # picklable, unlike a lambda
         joint_names=names,
         upper=table.upper,
         lower=table.lower,

@@ -8,6 +8,7 @@ the same IMU/foot sensors as the built-in robots. The caller says which joints e
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -46,6 +47,44 @@ def _free_body(spec: mujoco.MjSpec) -> mujoco.MjsBody:
         if any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in body.joints):
             return body
     raise ValueError("the MJCF has no free joint: a floating-base humanoid is required")
+
+
+@dataclass(frozen=True)
+class MjcfSpec:
+    """Builds the robot's spec from the user's file: a picklable spec factory (a closure is not),
+    so envs of a loaded robot can be pickled by vector-env workers."""
+
+    path: Path
+    base_name: str
+    height: float
+    joint_names: tuple[str, ...]
+    kp: tuple[float, ...]
+    kd: tuple[float, ...]
+    torque: tuple[float, ...]
+    feet: tuple[str, str]
+    sole_offset: tuple[float, float, float]
+
+    def __call__(self) -> mujoco.MjSpec:
+        spec = load_mjcf_without_meshes(self.path)
+        for act in list(spec.actuators):
+            spec.delete(act)
+        for element in list(spec.sensors) + list(spec.sites):
+            spec.delete(element)  # their sensors are replaced by ours, which need these site names
+        for geom in spec.geoms:
+            geom.contype, geom.conaffinity = ROBOT_CONTYPE, ROBOT_CONAFFINITY
+        for light in list(spec.lights):
+            spec.delete(light)
+        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        spec.body(self.base_name).pos = [0.0, 0.0, self.height]
+        for k, jname in enumerate(self.joint_names):
+            act = spec.add_actuator(name=jname, target=jname)
+            act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+            act.set_to_position(kp=self.kp[k], kv=self.kd[k])
+            act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+            act.forcerange = [-self.torque[k], self.torque[k]]
+            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        add_standard_sensors(spec, self.base_name, self.feet, (0.0, 0.0, 0.0), self.sole_offset)
+        return spec
 
 
 def from_mjcf(
@@ -105,28 +144,8 @@ def from_mjcf(
     height = float(model.body(base.name).pos[2]) if base_height is None else float(base_height)
     base_name = base.name
 
-    def build() -> mujoco.MjSpec:
-        spec = load_mjcf_without_meshes(path)
-        for act in list(spec.actuators):
-            spec.delete(act)
-        for element in list(spec.sensors) + list(spec.sites):
-            spec.delete(element)  # their sensors are replaced by ours, which need these site names
-        for geom in spec.geoms:
-            geom.contype, geom.conaffinity = ROBOT_CONTYPE, ROBOT_CONAFFINITY
-        for light in list(spec.lights):
-            spec.delete(light)
-        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-        spec.body(base_name).pos = [0.0, 0.0, height]
-        for k, jname in enumerate(joint_names):
-            act = spec.add_actuator(name=jname, target=jname)
-            act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-            act.set_to_position(kp=kp_arr[k], kv=kd_arr[k])
-            act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
-            act.forcerange = [-torque[k], torque[k]]
-            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
-        add_standard_sensors(spec, base_name, feet, (0.0, 0.0, 0.0), sole_offset)
-        return spec
-
+    build = MjcfSpec(path, base_name, height, joint_names, tuple(kp_arr), tuple(kd_arr), tuple(torque),
+                     tuple(feet), tuple(sole_offset))
     return Robot(
         name=name or model.names[: model.names.find(b"\0")].decode() or path.stem,
         spec_factory=build,

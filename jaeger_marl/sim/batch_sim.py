@@ -40,7 +40,7 @@ class BatchSim:
 
     def __init__(self, robot: Robot, num_worlds: int = 1, *, nthread: int = 1,
                  randomization: Optional[Randomization] = None, terrain: str = "flat",
-                 seed: Optional[int] = None):
+                 terrain_seed: int = 0, seed: Optional[int] = None):
         if not isinstance(num_worlds, (int, np.integer)) or num_worlds < 1:
             raise ValueError(f"num_worlds must be a positive integer, got {num_worlds!r}")
         if not isinstance(nthread, (int, np.integer)) or nthread < 1:
@@ -51,7 +51,9 @@ class BatchSim:
         self.randomization = randomization or Randomization.off()
         self.terrain = terrain
         self.rng = np.random.default_rng(seed)
-        self.model = build_scene(robot, terrain, seed=int(self.rng.integers(2**31)))
+        # The terrain is part of the world's definition: its own seed, not one drawn from the rng,
+        # so that reseeding the rng (a front-end's reset(seed=...)) gives the same rollouts.
+        self.model = build_scene(robot, terrain, seed=terrain_seed)
         self.nsub = robot.decimation
         self.dt = self.model.opt.timestep
         self.policy_dt = self.dt * self.nsub

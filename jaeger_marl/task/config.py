@@ -54,6 +54,7 @@ class TaskConfig:
     # Simulation.
     randomization: Any = "paper"  # "paper", "off", a Randomization, or a dict of overrides
     terrain: str = "flat"
+    terrain_seed: int = 0  # the rough heightfield's; the same in every env built with it
     nthread: int = 1
 
     def __post_init__(self):

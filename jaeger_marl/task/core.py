@@ -24,8 +24,8 @@ The per-step work after the physics runs in the compiled kernels of :mod:`.kerne
 
 from __future__ import annotations
 
+import functools
 import operator
-from functools import lru_cache
 from typing import Optional, Sequence
 
 import numpy as np
@@ -44,7 +44,19 @@ from .rewards import REWARD_NAMES, active_terms
 CLOCK_TOLERANCE = 1e-9  # s; far above the rounding of summed policy steps, far below a step
 
 
-@lru_cache(maxsize=8)
+def _tuple_getter(indices: list[int]):
+    """``operator.itemgetter`` that always returns a tuple (it returns a bare item for one index
+    and refuses none): one term or none may be left active. Picklable, as the task is."""
+    if len(indices) > 1:
+        return operator.itemgetter(*indices)
+    return functools.partial(_pick, tuple(indices))
+
+
+def _pick(indices: tuple[int, ...], values: list) -> tuple:
+    return tuple(values[i] for i in indices)
+
+
+@functools.lru_cache(maxsize=8)
 def _default_library(robot_name: str, num_clips: int) -> MotionLibrary:
     return procedural_library(get_robot(robot_name), num_clips)
 
@@ -58,9 +70,9 @@ class WbcTask:
         self.robot = get_robot(robot) if isinstance(robot, str) else robot
         self.config = cfg = config or TaskConfig()
         self.num_worlds = n = int(num_worlds)
-        self.rng = np.random.default_rng(seed)
         self.sim = BatchSim(self.robot, n, nthread=cfg.nthread, randomization=cfg.randomization,
-                            terrain=cfg.terrain, seed=int(self.rng.integers(2**31)))
+                            terrain=cfg.terrain, terrain_seed=cfg.terrain_seed)
+        self.seed(seed)  # as a front-end's reset(seed=...) or set_seed(...) would: the same streams
         self.library = library or self._load_library()
         self.library.check_robot(self.robot.name, self.robot.joint_names)
         self._soles = SoleKinematics(self.robot)
@@ -109,7 +121,7 @@ class WbcTask:
         for term in self.terms:
             self._term_scale[REWARD_NAMES.index(term.name)] = term.weight * self.dt
         self._active_rows = np.array([REWARD_NAMES.index(t.name) for t in self.terms], dtype=np.int64)
-        self._pick_active = operator.itemgetter(*self._active_rows.tolist())  # from a list, no gather
+        self._pick_active = _tuple_getter(self._active_rows.tolist())  # from a list, no gather
         self.terminated = np.zeros(n, dtype=bool)
         self.truncated = np.zeros(n, dtype=bool)
         self.base_rpy = np.zeros((n, 3))
@@ -232,7 +244,7 @@ class WbcTask:
     # ---------------------------------------------------------------------------------- reset
     def reset(self, worlds: Optional[Sequence[int] | np.ndarray] = None) -> np.ndarray:
         """Start new episodes in ``worlds`` (all by default); returns their indices."""
-        ids = np.arange(self.num_worlds) if worlds is None else np.asarray(worlds, np.int64).reshape(-1)
+        ids = np.arange(self.num_worlds) if worlds is None else self._world_ids(worlds)
         if ids.size == 0:
             return ids
         lib, k = self.library, ids.size
@@ -257,8 +269,19 @@ class WbcTask:
             self.clip_time[ids] = 0.0
             self.sim.reset(ids)
             self._sample_commands(ids)
+        self.sim.diverged[ids] = False  # a new episode has not diverged (yet)
         kernels.after_reset(self._arrays, ids, self.config.amplitude_scale,
                             self.config.hold_upper_default)
+        return ids
+
+    def _world_ids(self, worlds) -> np.ndarray:
+        """Checked world indices, before any state changes (a rejected reset changes nothing)."""
+        given = np.asarray(worlds)
+        if given.dtype == bool:  # cast to int, [F, F, T] would reset worlds 0, 0, 1
+            raise ValueError("worlds: give indices (e.g. np.flatnonzero(mask)), not a boolean mask")
+        ids = given.astype(np.int64).reshape(-1)
+        if ids.size and (ids.min() < 0 or ids.max() >= self.num_worlds):
+            raise ValueError(f"worlds: indices must be in [0, {self.num_worlds}), got {ids.tolist()}")
         return ids
 
     def _sample_commands(self, ids: np.ndarray) -> None:

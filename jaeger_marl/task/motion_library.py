@@ -144,7 +144,10 @@ class MotionLibrary:
             fields = {k: data[k] for k in REQUIRED}
         lengths = fields["clip_lengths"].astype(np.int64).reshape(-1)
         names = [str(n) for n in fields["clip_names"].reshape(-1)]
-        fps = np.broadcast_to(fields["fps"].astype(np.float64).reshape(-1), lengths.shape)
+        fps = fields["fps"].astype(np.float64).reshape(-1)
+        if fps.size not in (1, lengths.size):
+            raise ValueError(f"{path}: fps has {fps.size} entries; give one, or one per clip ({lengths.size})")
+        fps = np.broadcast_to(fps, lengths.shape)
         if len(names) != len(lengths):
             raise ValueError(f"{path}: clip_names has {len(names)} entries, clip_lengths {len(lengths)}")
         total = int(lengths.sum())
