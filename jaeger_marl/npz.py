@@ -9,8 +9,24 @@ from typing import Iterator, Sequence
 import numpy as np
 
 
+class NpzFields:
+    """An open archive's fields (``files``, ``data[name]``); a field that cannot be read (stored
+    as Python objects, corrupt) raises a ValueError naming the file and the field."""
+
+    def __init__(self, data: np.lib.npyio.NpzFile, path: Path):
+        self._data, self._path = data, path
+        self.files = data.files
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self._data[name]
+        except ValueError as exc:  # e.g. an object array, which allow_pickle=False refuses
+            raise ValueError(f"{self._path}: field {name!r} cannot be read ({exc}); store it as "
+                             f"a plain numeric or string array") from None
+
+
 @contextmanager
-def open_npz(path: str | Path, what: str, required: Sequence[str] = ()) -> Iterator[np.lib.npyio.NpzFile]:
+def open_npz(path: str | Path, what: str, required: Sequence[str] = ()) -> Iterator[NpzFields]:
     """The open archive at ``path`` (a ``what``, e.g. "motion library"), checked to exist, to be
     an npz and to hold every ``required`` field; FileNotFoundError / ValueError otherwise."""
     path = Path(path)
@@ -25,4 +41,4 @@ def open_npz(path: str | Path, what: str, required: Sequence[str] = ()) -> Itera
         if missing:
             raise ValueError(f"{path}: missing field(s) {missing}; a {what} needs {list(required)} "
                              f"(the file has {data.files})")
-        yield data
+        yield NpzFields(data, path)

@@ -15,7 +15,7 @@ from jaeger_marl.motion.skeleton import BODY_JOINTS, SMPL_JOINTS, SMPL_PARENTS, 
 from jaeger_marl.motion.sources import load_motion
 from jaeger_marl.motion.sources.amass import load_amass
 from jaeger_marl.motion.sources.bvh import load_bvh
-from jaeger_marl.motion.sources.joint_npz import save_joint_npz
+from jaeger_marl.motion.sources.joint_npz import load_joint_npz, save_joint_npz
 from jaeger_marl.motion.sources.holosoma import CLIMB_FPS, fetch_climb, fetch_omomo, load_climb, load_omomo
 from jaeger_marl.motion.sources.procedural import (ANKLE_HEIGHT, LOWER_BEHAVIOURS, TOE_HEIGHT, UPPER_BEHAVIOURS,
                                                    procedural_motion)
@@ -91,6 +91,14 @@ def test_joint_npz_errors_name_file_and_field(tmp_path):
         load_motion(garbage)
     with pytest.raises(FileNotFoundError):
         load_motion(tmp_path / "absent.npz")
+    objects = tmp_path / "objects.npz"
+    np.savez(objects, positions=np.zeros((3, 1, 3)), fps=50.0, joint_names=np.array(["Pelvis"], dtype=object))
+    with pytest.raises(ValueError, match=r"objects\.npz: field 'joint_names' cannot be read"):
+        load_motion(objects)
+    complex_ = tmp_path / "complex.npz"
+    np.savez(complex_, positions=np.zeros((3, 1, 3)) + 0j, fps=50.0, joint_names=np.array(["Pelvis"]))
+    with pytest.raises(ValueError, match=r"complex\.npz: field 'positions' must be real numbers"):
+        load_motion(complex_)
     with pytest.raises(ValueError, match="unsupported"):
         load_motion(garbage.rename(tmp_path / "clip.csv"))
 
@@ -145,6 +153,8 @@ def test_bvh_reader_positions_units_and_axes(tmp_path):
     metres = load_bvh(path, {"Hips": "Pelvis"}, scale=1.0, up_axis="z")
     assert metres.joint_names == ("Pelvis",)
     np.testing.assert_allclose(metres.positions[0, 0], [0, 90, 0])
+    as_text = load_bvh(path, scale="0.01")  # a number given on the command line is text
+    np.testing.assert_allclose(as_text.positions, motion.positions)
 
 
 def test_bvh_errors_name_the_file(tmp_path):
@@ -162,6 +172,21 @@ def test_bvh_errors_name_the_file(tmp_path):
         load_bvh(nan)
     with pytest.raises(ValueError, match="scale"):
         load_bvh(short.with_name("x.bvh"), scale="furlong")
+    fraction = tmp_path / "fraction.bvh"
+    fraction.write_text(BVH.replace("Frames: 3", "Frames: 2.7"))
+    with pytest.raises(ValueError, match=r"fraction\.bvh.*Frames must be a whole number"):
+        load_bvh(fraction)
+    binary = tmp_path / "binary.bvh"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    with pytest.raises(ValueError, match=r"binary\.bvh: not a BVH text file"):
+        load_bvh(binary)
+
+
+def test_saved_joint_npz_lands_at_exactly_the_path_given(tmp_path, walk):
+    path = tmp_path / "cache" / "walk.joints"  # no .npz suffix: numpy alone would add one
+    save_joint_npz(walk, path)
+    assert sorted(p.name for p in path.parent.iterdir()) == ["walk.joints"]
+    np.testing.assert_array_equal(load_joint_npz(path).positions, walk.positions)
 
 
 # ------------------------------------------------------------------------------------ AMASS
@@ -178,6 +203,11 @@ def test_amass_needs_the_user_smpl_files(tmp_path):
         load_motion(path)
     with pytest.raises(FileNotFoundError, match=r"smplh/SMPLH_NEUTRAL\.npz"):
         load_amass(path, tmp_path / "models")
+    stored_as_bytes = tmp_path / "bytes_gender.npz"  # as some AMASS files store it
+    np.savez(stored_as_bytes, poses=np.zeros((5, 156)), trans=np.zeros((5, 3)), betas=np.zeros(16),
+             gender=np.array(b"female"), mocap_framerate=np.array(120.0))
+    with pytest.raises(FileNotFoundError, match=r"smplh/SMPLH_FEMALE\.npz"):
+        load_amass(stored_as_bytes, tmp_path / "models")
 
 
 def test_amass_without_smplx_names_the_extra(tmp_path, monkeypatch):
@@ -397,6 +427,24 @@ def test_filters_cut_glitches_and_infeasible_frames(walk):
     assert [p.name for p in pieces] == [f"glitchy#{k}" for k in range(len(pieces))]
     assert sum(spans) < motion.num_frames and min(spans) >= 25
     assert clean_human_motion(walk) == [walk]  # a clean clip stays whole
+
+
+def test_a_one_frame_spike_at_the_capture_rate_is_cut_after_resampling(walk):
+    """Resampling 120 Hz capture to 50 Hz low-passes a one-frame spike below the speed threshold;
+    the glitch is judged at the capture rate, and the 50 Hz frames it reaches are dropped."""
+    t = np.arange(3 * 120 + 1) / 120.0
+    frames = np.clip(np.round(t * walk.fps).astype(int), 0, walk.num_frames - 1)
+    pos = walk.positions[frames].copy()
+    spike = 180
+    pos[spike, walk.index("L_Wrist")] += 0.2
+    capture = HumanMotion("spiky", 120.0, pos, walk.joint_names)
+    at_50 = resample(capture)
+    assert not human_frame_mask(at_50)["discontinuous"].any()  # smoothed away, wrongly kept
+    flagged = np.flatnonzero(human_frame_mask(at_50, source=capture)["discontinuous"])
+    assert flagged.size and abs(flagged.mean() - spike * 50 / 120) < 2
+    assert np.ptp(flagged) < 10  # only the frames the spike reaches
+    clean = HumanMotion("clean", 120.0, walk.positions[frames], walk.joint_names)
+    assert not human_frame_mask(resample(clean), source=clean)["discontinuous"].any()
 
 
 def test_segments_helper():

@@ -70,7 +70,32 @@ def test_retarget_errors_exit_2_without_writing(tmp_path, capsys):
     bad = tmp_path / "map.json"
     bad.write_text("[1, 2]")
     assert main(["retarget", "--procedural", "1", "--mapping", str(bad), "--out", str(out)]) == 2
+    # options that do not apply to the method or the input are refused, not silently ignored
+    assert main(["retarget", "--procedural", "1", "--weights", "w.npz", "--out", str(out)]) == 2
+    assert "--weights applies to --method mlp, not ik" in capsys.readouterr().err
+    assert main(["retarget", "--procedural", "1", "--method", "direct", "--smoothness", "5",
+                 "--out", str(out)]) == 2
+    assert "--smoothness applies to --method ik, not direct" in capsys.readouterr().err
+    clip = tmp_path / "clip.npy"
+    clip.write_bytes(b"")
+    mapping = tmp_path / "map_ok.json"
+    mapping.write_text('{"Hips": "Pelvis"}')
+    assert main(["retarget", str(clip), "--mapping", str(mapping), "--out", str(out)]) == 2
+    assert "clip.npy: a joint mapping applies to" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_the_dropped_frame_count_counts_the_resampled_frames(tmp_path, capsys):
+    """A 30 fps clip whose 50 Hz length rounds differently from its floor: nothing is dropped."""
+    motion = procedural_motion(2.0, seed=1)
+    t = np.arange(int(2.0 * 30) + 2) / 30.0  # 62 frames at 30 fps: 2.0333 s -> 102 frames at 50 Hz
+    frames = np.minimum(np.round(t * 50).astype(int), motion.num_frames - 1)
+    path = tmp_path / "at30.npz"
+    np.savez(path, positions=motion.positions[frames], fps=30.0, joint_names=np.array(motion.joint_names))
+    out = tmp_path / "lib.npz"
+    assert main(["retarget", str(path), "--method", "direct", "--out", str(out)]) == 0
+    kept = int(MotionLibrary.load(out).length.sum())
+    assert f"(0 of {kept} frames dropped by curation)" in capsys.readouterr().out
 
 
 def test_train_retargeter_records_its_command(tmp_path):

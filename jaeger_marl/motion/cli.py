@@ -89,9 +89,14 @@ def _retarget(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..robots import get_robot
+    from .resample import resampled_length
     from .retarget import Retargeter, build_library
 
     robot = get_robot(args.robot)
+    if args.weights and args.method != "mlp":
+        raise ValueError(f"--weights applies to --method mlp, not {args.method}")
+    if args.smoothness is not None and args.method != "ik":
+        raise ValueError(f"--smoothness applies to --method ik, not {args.method}")
     motions = _human_motions(args)
     if args.method == "ik":
         from .ik import TEACHER_SMOOTHNESS, IKConfig
@@ -113,7 +118,7 @@ def _retarget(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     clips, frames_in = [], 0
     for motion in _progress(motions, "retarget", "clip"):
-        frames_in += int(round((motion.num_frames - 1) / motion.fps * retargeter.fps)) + 1
+        frames_in += resampled_length(motion.num_frames, motion.fps, retargeter.fps)
         clips.extend(retargeter.retarget(motion))
     library = build_library(robot, clips)
     library.save(args.out)

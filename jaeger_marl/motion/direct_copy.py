@@ -6,8 +6,7 @@ arm, forearm, thigh, shank, foot), defined so that a human standing like the rob
 (arms down, forearms forward, legs straight, feet flat) has identity local rotations. Each local
 rotation is split into Euler angles in the order of the robot chain's own joint axes and copied
 joint by joint, clipped to the limits. Like the original it ignores what differs between the
-bodies: tilted joint frames, axis offsets, segment lengths - the paper's weakest baseline. The IK
-teacher also uses it as a per-frame initial guess, which keeps gradient descent in the right basin.
+bodies: tilted joint frames, axis offsets, segment lengths - the paper's weakest baseline.
 """
 
 from __future__ import annotations

@@ -8,6 +8,8 @@ human side (:class:`HumanCriteria`)
   - a joint moved faster than ``max_joint_speed`` since the previous frame (capture glitch);
   - a rigid bone (thigh, shank, upper arm, forearm) differs from its clip median length by more
     than ``bone_tolerance`` (relative): a tracking failure;
+    these two are judged at the capture rate, before resampling smooths a one-frame spike below
+    the threshold, and every resampled frame that a flagged capture frame reaches is dropped;
   - the pelvis is lower than ``min_pelvis_height`` leg lengths above the ground (lying,
     crawling, sitting on the floor);
   - the torso (pelvis to mid-shoulders) leans more than ``max_torso_tilt`` rad from vertical;
@@ -29,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .human import HumanMotion
+from .resample import source_reach
 
 RIGID_BONES = tuple((f"{s}_{a}", f"{s}_{b}") for s in ("L", "R")
                     for a, b in (("Hip", "Knee"), ("Knee", "Ankle"), ("Shoulder", "Elbow"),
@@ -67,17 +70,42 @@ def ground_level(motion: HumanMotion) -> float:
     return float(np.percentile(motion.positions[:, feet, 2].min(axis=1), 5))
 
 
-def human_frame_mask(motion: HumanMotion, criteria: HumanCriteria = HumanCriteria()) -> dict[str, np.ndarray]:
-    """Per-criterion boolean arrays (T,), True where the frame fails that criterion."""
+def glitch_mask(motion: HumanMotion, criteria: HumanCriteria = HumanCriteria()) -> dict[str, np.ndarray]:
+    """The capture-glitch criteria ("discontinuous", "bone_length"), (T,) at the motion's rate."""
     p, names = motion.positions, motion.joint_names
-    fails = {}
     jump = np.zeros(motion.num_frames, dtype=bool)
     jump[1:] = np.linalg.norm(np.diff(p, axis=0), axis=-1).max(axis=1) * motion.fps > criteria.max_joint_speed
-    fails["discontinuous"] = jump
+    fails = {"discontinuous": jump}
     bones = [(motion.index(a), motion.index(b)) for a, b in RIGID_BONES if a in names and b in names]
     if bones:
         lengths = np.stack([np.linalg.norm(p[:, a] - p[:, b], axis=-1) for a, b in bones], axis=1)
         fails["bone_length"] = (np.abs(lengths / np.median(lengths, axis=0) - 1) > criteria.bone_tolerance).any(axis=1)
+    return fails
+
+
+def reached_frames(flagged: np.ndarray, src_fps: float, num_frames: int, fps: float) -> np.ndarray:
+    """(num_frames,) at ``fps``: True where a flagged source frame lies within the resampled
+    frame's reach (:func:`~.resample.source_reach`)."""
+    hits = np.flatnonzero(flagged)
+    if hits.size == 0:
+        return np.zeros(num_frames, dtype=bool)
+    at = np.arange(num_frames) * (src_fps / fps)  # each frame's time, in source frames
+    k = np.clip(np.searchsorted(hits, at), 1, hits.size)
+    nearest = np.minimum(np.abs(at - hits[k - 1]), np.abs(hits[np.minimum(k, hits.size - 1)] - at))
+    return nearest <= source_reach(src_fps, fps)
+
+
+def human_frame_mask(motion: HumanMotion, criteria: HumanCriteria = HumanCriteria(),
+                     source: HumanMotion | None = None) -> dict[str, np.ndarray]:
+    """Per-criterion boolean arrays (T,), True where the frame fails that criterion. ``source``:
+    the motion at its capture rate, where ``motion`` was resampled from it; the glitch criteria
+    are then judged on it."""
+    p, names = motion.positions, motion.joint_names
+    if source is None or source.fps == motion.fps:
+        fails = glitch_mask(motion, criteria)
+    else:
+        fails = {name: reached_frames(mask, source.fps, motion.num_frames, motion.fps)
+                 for name, mask in glitch_mask(source, criteria).items()}
     ground = ground_level(motion)
     legs = [(f"{s}_Hip", f"{s}_Knee", f"{s}_Ankle") for s in ("L", "R")]
     if all(j in names for leg in legs for j in leg) and "Pelvis" in names:
@@ -110,9 +138,11 @@ def keep_segments(fails: dict[str, np.ndarray], fps: float, min_segment: float) 
     return segments(~bad, int(round(min_segment * fps)))
 
 
-def clean_human_motion(motion: HumanMotion, criteria: HumanCriteria = HumanCriteria()) -> list[HumanMotion]:
-    """The usable pieces of ``motion``: one clip if nothing was dropped, else ``name#k`` pieces."""
-    pieces = keep_segments(human_frame_mask(motion, criteria), motion.fps, criteria.min_segment)
+def clean_human_motion(motion: HumanMotion, criteria: HumanCriteria = HumanCriteria(),
+                       source: HumanMotion | None = None) -> list[HumanMotion]:
+    """The usable pieces of ``motion``: one clip if nothing was dropped, else ``name#k`` pieces.
+    ``source``: as in :func:`human_frame_mask`."""
+    pieces = keep_segments(human_frame_mask(motion, criteria, source), motion.fps, criteria.min_segment)
     if pieces == [(0, motion.num_frames)]:
         return [motion]
     return [motion.frames(a, b, f"{motion.name}#{k}") for k, (a, b) in enumerate(pieces)]

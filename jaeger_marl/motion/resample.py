@@ -24,6 +24,26 @@ def gaussian_smooth(x: np.ndarray, sigma: float) -> np.ndarray:
     return sum(w * padded[k:k + len(x)] for k, w in enumerate(taps))
 
 
+def smoothing_sigma(src_fps: float, fps: float) -> float:
+    """The low-pass before down-sampling, in source frames (0: none, when up-sampling)."""
+    ratio = src_fps / fps
+    return 0.5 * ratio if ratio > 1 else 0.0
+
+
+def source_reach(src_fps: float, fps: float) -> int:
+    """How many source frames either side of its time a resampled frame depends on (the
+    smoothing kernel's radius, plus one for the interpolation)."""
+    sigma = smoothing_sigma(src_fps, fps)
+    return (max(1, int(np.ceil(3 * sigma))) if sigma > 0 else 0) + 1
+
+
+def resampled_length(num_frames: int, src_fps: float, fps: float) -> int:
+    """Frames of a ``num_frames`` clip at ``src_fps`` once resampled to ``fps`` (same duration)."""
+    if abs(src_fps - fps) < 1e-9:
+        return num_frames
+    return int(np.floor((num_frames - 1) / src_fps * fps + 1e-9)) + 1
+
+
 def resample(motion: HumanMotion, fps: float = TARGET_FPS) -> HumanMotion:
     """The same motion sampled at ``fps`` over the same duration."""
     if not fps > 0:
@@ -31,9 +51,8 @@ def resample(motion: HumanMotion, fps: float = TARGET_FPS) -> HumanMotion:
     if abs(motion.fps - fps) < 1e-9:
         return motion
     ratio = motion.fps / fps
-    src = gaussian_smooth(motion.positions, 0.5 * ratio if ratio > 1 else 0.0)
-    duration = (motion.num_frames - 1) / motion.fps
-    f = np.arange(int(np.floor(duration * fps + 1e-9)) + 1) * ratio
+    src = gaussian_smooth(motion.positions, smoothing_sigma(motion.fps, fps))
+    f = np.arange(resampled_length(motion.num_frames, motion.fps, fps)) * ratio
     i0 = np.minimum(np.floor(f).astype(np.int64), motion.num_frames - 1)
     i1 = np.minimum(i0 + 1, motion.num_frames - 1)
     w = (f - i0)[:, None, None]

@@ -77,10 +77,11 @@ class Retargeter:
 
     def _stage1(self, motion: HumanMotion):
         """Yield (clean piece, its robot-sized targets, the keypoints, the skeleton fit)."""
-        motion = resample(motion, self.fps)
+        source, motion = motion, resample(motion, self.fps)
         keypoints = usable_keypoints(self.keypoints, motion.joint_names, motion.source)
         fit = fit_skeleton(self.robot, motion, keypoints, self.proportions)
-        pieces = [motion] if self.human_criteria is None else clean_human_motion(motion, self.human_criteria)
+        pieces = [motion] if self.human_criteria is None else clean_human_motion(
+            motion, self.human_criteria, source)
         for piece in pieces:
             yield piece, fit.targets(piece), keypoints, fit
 

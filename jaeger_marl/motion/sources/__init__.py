@@ -27,6 +27,9 @@ def load_motion(path: str | Path, mapping: Mapping[str, str] | None = None, *,
     if not path.is_file():
         raise FileNotFoundError(f"motion file not found: {path}")
     suffix = path.suffix.lower()
+    if mapping is not None and suffix in (".pt", ".npy"):
+        raise ValueError(f"{path}: a joint mapping applies to joint-position .npz and .bvh files; "
+                         f"{suffix} clips come in their own fixed skeleton")
     if suffix == ".bvh":
         from .bvh import load_bvh
 
@@ -46,6 +49,9 @@ def load_motion(path: str | Path, mapping: Mapping[str, str] | None = None, *,
             from .joint_npz import load_joint_npz
 
             return load_joint_npz(path, mapping)
+        if mapping is not None:
+            raise ValueError(f"{path}: is an AMASS parameter file, whose joints are SMPL's: a joint "
+                             f"mapping does not apply")
         if smpl_model_dir is None:
             raise ValueError(f"{path}: is an AMASS parameter file; pass smpl_model_dir (the folder "
                              f"with smplh/ or smplx/ model files) to read it")

@@ -123,11 +123,16 @@ def read_bvh(path: str | Path) -> tuple[list[str], np.ndarray, float]:
         text = path.read_text()
     except FileNotFoundError:
         raise FileNotFoundError(f"motion file not found: {path}") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a BVH text file ({exc})") from None
     tok = _Tokens(text, path)
     joints = _parse_hierarchy(tok)
     tok.expect("MOTION")
     tok.expect("Frames:")
-    frames = int(tok.number("Frames"))
+    frames = tok.number("Frames")
+    if not float(frames).is_integer():
+        raise ValueError(f"{path}: field Frames must be a whole number, got {frames}")
+    frames = int(frames)
     tok.expect("Frame")
     tok.expect("Time:")
     frame_time = tok.number("Frame Time")
@@ -170,6 +175,18 @@ def read_bvh(path: str | Path) -> tuple[list[str], np.ndarray, float]:
     return [j.name for j in joints], pos, 1.0 / frame_time
 
 
+def _scale_factor(scale: float | str) -> float | None:
+    """Metres per file unit: a number (also as text, as a command line gives it) or a unit name."""
+    if not isinstance(scale, str):
+        return float(scale)
+    if scale in UNITS:
+        return UNITS[scale]
+    try:
+        return float(scale)
+    except ValueError:
+        return None
+
+
 def load_bvh(path: str | Path, mapping: Mapping[str, str] | None = None, *,
              scale: float | str = "cm", up_axis: str = "y") -> HumanMotion:
     """A BVH file as canonical joint positions (metres, z-up).
@@ -178,7 +195,7 @@ def load_bvh(path: str | Path, mapping: Mapping[str, str] | None = None, *,
     the joints the file has. ``scale`` is metres per file unit or a key of :data:`UNITS`.
     """
     path = Path(path)
-    factor = UNITS.get(scale) if isinstance(scale, str) else float(scale)
+    factor = _scale_factor(scale)
     if factor is None or not factor > 0:
         raise ValueError(f"{path}: scale must be a positive number or one of {list(UNITS)}, got {scale!r}")
     if up_axis not in ("y", "z"):

@@ -11,6 +11,7 @@ from typing import Mapping
 
 import numpy as np
 
+from ...atomic import atomic_write
 from ...npz import open_npz
 from ..human import HumanMotion, canonical_motion
 
@@ -21,8 +22,8 @@ def load_joint_npz(path: str | Path, mapping: Mapping[str, str] | None = None) -
     path = Path(path)
     with open_npz(path, "joint-position file", FIELDS) as data:
         positions, fps, names = (data[k] for k in FIELDS)
-    if not np.issubdtype(positions.dtype, np.number):
-        raise ValueError(f"{path}: field 'positions' must be numeric, got dtype {positions.dtype}")
+    if not (np.issubdtype(positions.dtype, np.floating) or np.issubdtype(positions.dtype, np.integer)):
+        raise ValueError(f"{path}: field 'positions' must be real numbers, got dtype {positions.dtype}")
     if np.size(fps) != 1 or not np.issubdtype(np.asarray(fps).dtype, np.number):
         raise ValueError(f"{path}: field 'fps' must be one number, got {fps!r}")
     if names.ndim != 1:
@@ -31,6 +32,8 @@ def load_joint_npz(path: str | Path, mapping: Mapping[str, str] | None = None) -
 
 
 def save_joint_npz(motion: HumanMotion, path: str | Path) -> None:
-    """Write a motion in this format (used by tests and to cache converted datasets)."""
-    np.savez(path, positions=motion.positions, fps=np.float64(motion.fps),
-             joint_names=np.array(motion.joint_names))
+    """Write a motion in this format (used by tests and to cache converted datasets), atomically
+    and to exactly ``path`` (numpy would add ``.npz`` to a name without it)."""
+    with atomic_write(path) as f:
+        np.savez(f, positions=motion.positions, fps=np.float64(motion.fps),
+                 joint_names=np.array(motion.joint_names))
