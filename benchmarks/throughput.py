@@ -25,7 +25,7 @@ import platform
 import shlex
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -44,6 +44,9 @@ RANDOMIZED_CELL = (64, 2)  # (N, threads) of the extra row with the paper's rand
 TARGET_BANK = 64  # distinct random target batches, cycled (so the policy's RNG is not timed)
 WARMUP_ROBOT_SECONDS = 3.0  # BatchSim warm-up; open-loop worlds fall about once per 1.5 s
 FALL_FRACTION = 0.5  # a world is fallen when its base is below this fraction of standing height
+# The idle-gap row's busy-wait per N: about the env rows' own work per step on the development
+# machines (PettingZoo at N = 1: 26-55 µs; TorchRL at N = 64: 0.9-1.3 ms).
+IDLE_GAP_S = {1: 50e-6, 64: 1e-3}
 
 
 # ------------------------------------------------------------------------------------ cells
@@ -81,6 +84,7 @@ class Stepper:
     close: Callable[[], None] = lambda: None
     warmup_calls: int = 1  # at least this many untimed calls before timing
     timing_starts: Callable[[], None] = lambda: None  # called after the warm-up (notes count from here)
+    sim_step_us: Callable[[], Optional[float]] = lambda: None  # mean BatchSim.step, if the row has one
 
 
 @dataclass(frozen=True)
@@ -98,12 +102,16 @@ def make_setup(cell: Cell, limit_steps: int, seed: int) -> Setup:
     """Build the cell's BatchSim and its random targets: default pose + action_scale * U(-1, 1),
     as ``jaeger-marl simulate`` does."""
     robot = get_robot(cell.robot)
-    randomization = Randomization() if cell.randomize else Randomization.off()
-    sim = BatchSim(robot, cell.worlds, nthread=cell.threads, randomization=randomization, seed=seed)
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1.0, 1.0, size=(TARGET_BANK, cell.worlds, robot.num_dof))
     targets = robot.default_pose + robot.action_scale * actions
-    return Setup(cell, sim, targets, limit_steps, seed)
+    return Setup(cell, cell_sim(cell, seed), targets, limit_steps, seed)
+
+
+def cell_sim(cell: Cell, seed: int) -> BatchSim:
+    randomization = Randomization() if cell.randomize else Randomization.off()
+    return BatchSim(get_robot(cell.robot), cell.worlds, nthread=cell.threads,
+                    randomization=randomization, seed=seed)
 
 
 # ------------------------------------------------------------------------------- row kinds
@@ -127,7 +135,8 @@ def standing_state(sim: BatchSim) -> np.ndarray:
 class SimStepTimer:
     """Adds up the time of a BatchSim's ``step`` calls (physics plus BatchSim's bookkeeping), so a
     row can say how much of its step is physics and whether that physics ran slower than in the
-    BatchSim row: an env's work between steps evicts MuJoCo's data from the caches."""
+    BatchSim row: work between steps evicts MuJoCo's data from the caches, and on a shared host
+    mere time away from the physics costs too (the idle-gap row)."""
 
     def __init__(self, sim: BatchSim):
         self.restart()
@@ -243,8 +252,9 @@ def rollout_random_targets(setup: Setup) -> Stepper:
     return rollout_stepper(setup, 1, random_targets=True)
 
 
-def batchsim_step(setup: Setup) -> Stepper:
-    """``BatchSim.step`` with random targets, then reset of fallen worlds, as the CLI does."""
+def batchsim_step(setup: Setup, idle_gap: float = 0.0) -> Stepper:
+    """``BatchSim.step`` with random targets, then reset of fallen worlds, as the CLI does;
+    ``idle_gap``: then busy-wait that many seconds in Python (the idle-gap row)."""
     sim = setup.sim
     fall_height = FALL_FRACTION * sim.robot.base_height
     count = {"steps": 0, "resets": 0}
@@ -257,13 +267,29 @@ def batchsim_step(setup: Setup) -> Stepper:
         if fallen.size:
             sim.reset(fallen)
             count["resets"] += fallen.size
+        if idle_gap:
+            until = time.perf_counter() + idle_gap
+            while time.perf_counter() < until:
+                pass
         return sim.num_worlds
 
     # Warm up for WARMUP_ROBOT_SECONDS of robot time: past the first falls, so the timed steps see
     # the steady fall-and-reset cycle at every N (not only the standing start at large N).
     return Stepper(step=step, notes=lambda: f"{resets_note(sim, count)}; mean {sim_steps.mean_us():.0f} µs "
                                             f"per BatchSim.step",
-                   warmup_calls=int(WARMUP_ROBOT_SECONDS / sim.policy_dt), timing_starts=sim_steps.restart)
+                   warmup_calls=int(WARMUP_ROBOT_SECONDS / sim.policy_dt), timing_starts=sim_steps.restart,
+                   sim_step_us=sim_steps.mean_us)
+
+
+def batchsim_idle_gap(setup: Setup) -> Stepper:
+    """Diagnostic: the BatchSim row plus a pure-Python busy-wait of about an env's own work after
+    every step. The wait touches almost no memory, so what it adds to the BatchSim.step time is
+    the host's charge for time spent away from the physics (caches and idle cores going cold),
+    which an env's own work pays on top of its own cost. Its own BatchSim, so that each row's
+    step timer counts only its own steps."""
+    sim = cell_sim(setup.cell, setup.seed)
+    stepper = batchsim_step(replace(setup, sim=sim), IDLE_GAP_S[setup.cell.worlds])
+    return replace(stepper, close=sim.close)
 
 
 def action_bank(setup: Setup) -> np.ndarray:
@@ -304,7 +330,8 @@ def torchrl_env_step(setup: Setup, transformed: bool = False) -> Stepper:
         return c.worlds
 
     return Stepper(step=step, close=env.close, notes=split.note, timing_starts=split.restart,
-                   warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt))
+                   warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt),
+                   sim_step_us=split.sim_steps.mean_us)
 
 
 def pettingzoo_env_step(setup: Setup) -> Stepper:
@@ -331,7 +358,8 @@ def pettingzoo_env_step(setup: Setup) -> Stepper:
         return 1
 
     return Stepper(step=step, notes=lambda: f"{resets_note(sim, count)}; {split.note()}", close=env.close,
-                   timing_starts=split.restart, warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt))
+                   timing_starts=split.restart, warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt),
+                   sim_step_us=split.sim_steps.mean_us)
 
 
 def mamujoco_peer_step(setup: Setup) -> Stepper:
@@ -372,6 +400,11 @@ ROW_KINDS: list[RowKind] = [
             "`BatchSim.step(targets)` with random targets around the default pose, then "
             "`sim.reset(fallen)` for worlds whose base is below half the standing height "
             "(env work that counts)"),
+    RowKind("BatchSim + idle gap", batchsim_idle_gap,
+            "diagnostic: the BatchSim row with a pure-Python busy-wait after every step ("
+            + ", ".join(f"{gap * 1e6:g} µs at N = {n}" for n, gap in IDLE_GAP_S.items())
+            + ", about the env rows' own work); its BatchSim.step time against the BatchSim row's "
+            "is what the host charges for time away from the physics", worlds=tuple(IDLE_GAP_S)),
     RowKind("rollout per step", rollout_per_policy_step,
             "diagnostic: the limit's constant-control physics as K chained calls of one policy "
             "step (decimation substeps) each, no env work; its gap to the limit is the cost of one "
@@ -425,7 +458,7 @@ class Measured:
 
 
 def measure_cell(setup: Setup, kinds: list[RowKind], seconds: float, rounds: int,
-                 warmup: float) -> dict[str, tuple[Measured, str]]:
+                 warmup: float) -> dict[str, tuple[Measured, str, Optional[float]]]:
     """Warm every stepper up, then time them in ``rounds`` interleaved rounds of
     ``seconds / rounds`` each, so slow drifts of the machine affect all kinds alike."""
     steppers = {kind.name: kind.build(setup) for kind in kinds}
@@ -438,7 +471,8 @@ def measure_cell(setup: Setup, kinds: list[RowKind], seconds: float, rounds: int
             for name, stepper in steppers.items():
                 done, elapsed = run_for(stepper, seconds / rounds)
                 results[name].rates.append(done / elapsed)
-        return {name: (results[name], steppers[name].notes()) for name in steppers}
+        return {name: (results[name], steppers[name].notes(), steppers[name].sim_step_us())
+                for name in steppers}
     finally:
         for stepper in steppers.values():
             stepper.close()
@@ -483,6 +517,7 @@ class Row:
     limit: float
     notes: str
     other_load: Optional[float] = None  # cores used by other processes during the cell
+    sim_step_us: Optional[float] = None  # mean BatchSim.step inside the row, where it has one
 
     @property
     def ratio(self) -> float:
@@ -563,6 +598,21 @@ def front_end_verdicts(rows: list[Row]) -> list[str]:
             overhead = 1.0 / ratio - 1.0
             out.append(f"- {r.cell.robot}: PettingZoo env at {where}: {overhead:.0%} overhead over "
                        f"BatchSim's step (target <= 30%: {'met' if overhead <= 0.3 else 'NOT met'})")
+    return out
+
+
+def physics_slowdowns(rows: list[Row]) -> list[str]:
+    """How much slower BatchSim.step ran inside the idle-gap and env rows than in the BatchSim
+    row of the same cell: the part of an env's overhead that is the host's, not the env's code."""
+    bare = {r.cell: r.sim_step_us for r in rows if r.kind == "BatchSim" and r.sim_step_us}
+    out = []
+    for r in rows:
+        if r.kind == "BatchSim" or r.sim_step_us is None or r.cell not in bare:
+            continue
+        c = r.cell
+        where = f"N={c.worlds}, {c.threads} thread{'s' * (c.threads > 1)}" + (", paper" * c.randomize)
+        out.append(f"- {c.robot}, {where}: BatchSim.step in the {r.kind} row {r.sim_step_us:,.0f} µs, "
+                   f"in the BatchSim row {bare[c]:,.0f} µs ({r.sim_step_us / bare[c] - 1:+.0%})")
     return out
 
 
@@ -665,7 +715,7 @@ def run_cell(cell: Cell, args: argparse.Namespace) -> list[Row]:
         other = load.cores()
         limit = measured[REFERENCE.name][0].rate
         rows = [Row(cell, kind.name, measured[kind.name][0].rate, limit, measured[kind.name][1],
-                    other) for kind in kinds]
+                    other, measured[kind.name][2]) for kind in kinds]
         if best is None or (other or 0.0) < (best[0].other_load or 0.0):
             best = rows
         if other is None or other < args.quiet_load:
@@ -699,6 +749,10 @@ def main(argv: Optional[list[str]] = None) -> int:
     if summary:
         lines += ["## Targets", "", *summary, ""]
         print("\n".join(summary))
+    slowdowns = physics_slowdowns(all_rows)
+    if slowdowns:
+        lines += ["## The physics step outside the BatchSim row", "", *slowdowns, ""]
+        print("\n".join(slowdowns))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines))
     print(f"wrote {args.out}")
