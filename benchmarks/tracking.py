@@ -31,6 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from jaeger_marl.agents.evaluate import POSE_METRICS, ROOT_METRICS  # noqa: E402
+from provenance import git_revision  # noqa: E402
 
 OUT = Path(__file__).with_name("results") / "tracking"
 RECIPES = ("jaeger", "jaeger-no-init", "jaeger-single", "rsl_rl")
@@ -77,7 +78,7 @@ def run_cell(robot: str, mode: str, recipe: str, seed: int, budget: str, runs_di
     return {"robot": robot, "mode": mode, "recipe": recipe, "seed": seed, "budget": budget,
             "frames": frames, "preset": preset, "metrics": rows["trained"],
             "zero_action": rows["zero-action"], "date": str(datetime.date.today()),
-            "command": " ".join(command)}
+            "git": git_revision(), "command": " ".join(command)}
 
 
 # ------------------------------------------------------------------------------------ report
@@ -106,13 +107,23 @@ def grouped(cells: dict, budget: str) -> dict:
     return out
 
 
+def provenance(cells: dict, budget: str, robot: str, mode: str) -> str:
+    """Which code and when: the cells' git revisions (recorded since 2026-12-18) and dates."""
+    mine = [c for c in cells.values() if (c["budget"], c["robot"], c["mode"]) == (budget, robot, mode)]
+    revisions = sorted({c.get("git", "not recorded") for c in mine})
+    dates = sorted({c["date"] for c in mine})
+    return f"Cells run on {', '.join(dates)}, at git {', '.join(revisions)}."
+
+
 def markdown(cells: dict, budget: str) -> str:
     preset, frames = BUDGETS[budget]
     lines = [f"## Budget `{budget}`", "",
              f"Every recipe: preset `{preset}`, {frames:,} training frames per run (equal budgets), "
              "evaluated on clips held out from training: deterministic actions, 32 robots x 10 s per "
-             "seed, errors averaged over the frames a robot is up. Mean ± std over seeds; lower is "
-             "better except survival (the fraction of robots up after 10 s) and mean_survival_s (s). `zero-action` = the same robots with zero actions (the "
+             "seed, errors averaged over the frames a robot is up and its episode running (10 s, "
+             "or in pose mode until its clip ends). Mean ± std over seeds; lower is better except "
+             "survival (the fraction of robots that did not fall before their episode ended) and "
+             "mean_survival_s (s). `zero-action` = the same robots with zero actions (the "
              "default-pose PD servo), for scale.", "",
              f"Reproduce: `python benchmarks/tracking.py --budget {budget}` (add `--robots`, "
              "`--modes`, `--recipes`, `--seeds` to choose cells; the command of every cell is in "
@@ -120,7 +131,7 @@ def markdown(cells: dict, budget: str) -> str:
     for (robot, mode), table in sorted(grouped(cells, budget).items(), key=table_order):
         names = metric_names(mode)
         seeds = max(len(v) for k, v in table.items() if k != "zero-action")
-        lines += [f"### {robot}, {mode} mode ({seeds} seeds)", "",
+        lines += [f"### {robot}, {mode} mode ({seeds} seeds)", "", provenance(cells, budget, robot, mode), "",
                   "| recipe | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
         order = [r for r in (*RECIPES, "zero-action") if r in table]
         for recipe in order:
