@@ -479,3 +479,29 @@ def test_sensors_at_reset_see_the_servos_holding_the_pose():
     sim = BatchSim(get_robot("h1"), 2, randomization=Randomization.off(), seed=0)
     assert np.abs(sim.torque).max() < 1.0  # zero error, zero velocity: (almost) no servo torque
     assert np.abs(sim.foot_force[:, :, 2]).max() < 0.5 * sim.model.body_subtreemass[1] * 9.81 * 2
+
+
+@pytest.mark.parametrize("imu_pos", [(0.0, 0.0, 0.0), (0.05, -0.03, 0.12)])
+def test_imu_reads_the_state_the_step_ends_in(imu_pos):
+    """rollout records sensors before each substep's integration; the exposed gyro and
+    velocimeter are MuJoCo's own sensors evaluated at the final state, IMU offset included."""
+    from jaeger_marl.robots.builder import from_table
+    from jaeger_marl.robots.h1 import H1
+
+    robot = from_table(dataclasses.replace(H1, imu_pos=imu_pos))
+    sim = BatchSim(robot, 3, randomization=OFF, seed=0)
+    data, rng = mujoco.MjData(sim.model), np.random.default_rng(0)
+    gyro, velocimeter = (sim.model.sensor(name) for name in ("imu_gyro", "imu_velocimeter"))
+    try:
+        for _ in range(20):
+            sim.step(robot.default_pose + robot.action_scale * rng.uniform(-1, 1, (3, robot.num_dof)))
+            for w in range(3):
+                mujoco.mj_setState(sim.model, data, sim.physics_state[w], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+                mujoco.mj_forward(sim.model, data)
+                np.testing.assert_allclose(sim.base_ang_vel[w], data.sensordata[gyro.adr[0]:gyro.adr[0] + 3],
+                                           atol=1e-12)
+                np.testing.assert_allclose(sim.base_lin_vel[w],
+                                           data.sensordata[velocimeter.adr[0]:velocimeter.adr[0] + 3], atol=1e-12)
+        assert np.abs(sim.base_ang_vel).max() > 0.1  # moving: the check means something
+    finally:
+        sim.close()

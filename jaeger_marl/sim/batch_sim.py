@@ -7,6 +7,11 @@ recently issued targets is in effect. Results are read into preallocated ``[N, .
 
 A world whose physics diverges (non-finite state, runaway velocity, or MuJoCo's own bad-qacc
 auto-reset) is flagged in :attr:`diverged` and reset; the other worlds carry on.
+
+Timing of the readings: the state (positions, velocities) and the IMU's gyro and velocimeter are
+those of the instant the policy step ends. The other sensors (sole positions and velocities,
+foot contact forces, joint torques) are MuJoCo's record of the last substep: computed before it
+was integrated, one physics substep earlier; the forces and torques are those that acted over it.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import numpy as np
 
 from .. import snapshot
 from ..robots.robot import Robot
+from .imu import velocimeter
 from .randomization import DYNAMICS_FIELDS, ModelRandomizer, Randomization
 from .scene import build_scene
 
@@ -33,6 +39,7 @@ class BatchSim:
 
     Arrays exposed (views, updated in place every step): ``base_pos`` [N,3], ``base_quat`` [N,4]
     (w, x, y, z), ``base_lin_vel`` [N,3] and ``base_ang_vel`` [N,3] in the base (IMU) frame,
+    at the IMU site,
     ``base_lin_vel_world`` [N,3], ``joint_pos`` / ``joint_vel`` / ``joint_acc`` / ``torque`` [N,dof],
     ``foot_pos`` / ``foot_vel`` / ``foot_force`` [N,2,3] (left, right; force on the foot, world frame),
     ``foot_contact`` [N,2], ``diverged`` [N] (worlds reset during the last step), ``targets`` [N,dof].
@@ -112,6 +119,9 @@ class BatchSim:
         act_joint = [m.joint(int(m.actuator_trnid[a, 0])).name for a in range(m.nu)]
         if tuple(act_joint) != r.joint_names:
             raise ValueError("actuator order must equal the robot's joint order")
+        imu = m.site("imu")
+        if m.site_bodyid[imu.id] != m.body(r.base_name).id or not np.allclose(m.site_quat[imu.id], [1, 0, 0, 0]):
+            raise ValueError("the IMU site must sit on the base body, unrotated (its axes the base's)")
 
     def _sensor(self, name: str) -> slice:
         sid = self.model.sensor(name).id
@@ -129,9 +139,10 @@ class BatchSim:
         self.base_lin_vel_world = self.qvel[:, 0:3]
         self.joint_vel = self.qvel[:, 6:]
         sens = self._traj_sens[:, -1]  # the last substep's sensors
-        self.base_ang_vel = sens[:, self._sensor("imu_gyro")]
-        self.base_lin_vel = sens[:, self._sensor("imu_velocimeter")]
-        self.imu_quat = sens[:, self._sensor("imu_quat")]
+        # The gyro at the final state: the free joint's angular velocity is in the base frame.
+        self.base_ang_vel = self.qvel[:, 3:6]
+        self.base_lin_vel = np.zeros((self.num_worlds, 3))  # the velocimeter's, see _read_sensors
+        self._imu_pos = m.site_pos[m.site("imu").id].copy()
         feet = ("left", "right")
         self._foot_pos_slices = [self._sensor(f"{f}_sole_pos") for f in feet]
         self._foot_vel_slices = [self._sensor(f"{f}_sole_vel") for f in feet]
@@ -142,7 +153,9 @@ class BatchSim:
         self._torque_slice = slice(torque[0].start, torque[-1].stop)
         self.torque = sens[:, self._torque_slice]
 
-    def _read_feet(self) -> None:
+    def _read_sensors(self) -> None:
+        velocimeter(self.base_quat, self.base_lin_vel_world, self.base_ang_vel, self._imu_pos,
+                    self.base_lin_vel)
         sens = self._traj_sens[:, -1]
         for k in range(2):
             self.foot_pos[:, k] = sens[:, self._foot_pos_slices[k]]
@@ -195,7 +208,7 @@ class BatchSim:
         self.episode_steps[ids] = 0
         self._prev_joint_vel[ids] = self.joint_vel[ids]
         self.joint_acc[ids] = 0.0
-        self._read_feet()
+        self._read_sensors()
         return ids
 
     def _write_state(self, w: int, qpos: np.ndarray, qvel: np.ndarray) -> None:
@@ -243,7 +256,7 @@ class BatchSim:
         np.subtract(self.joint_vel, self._prev_joint_vel, out=self.joint_acc)
         self.joint_acc /= self.policy_dt
         self._prev_joint_vel[:] = self.joint_vel
-        self._read_feet()
+        self._read_sensors()
 
         self._flag_divergence(expected_time)
         if self.diverged.any():
@@ -313,7 +326,7 @@ class BatchSim:
         self.__dict__.update(state)
         self._pool = self._new_pool()
         self._bind_views()
-        self._read_feet()
+        self._read_sensors()
 
     def __repr__(self) -> str:
         return (f"BatchSim({self.robot.name!r}, num_worlds={self.num_worlds}, nthread={self.nthread}, "
