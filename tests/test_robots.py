@@ -7,6 +7,7 @@ handless). They are loaded without meshes, exactly as a user's file would be.
 from __future__ import annotations
 
 import pickle
+import re
 from pathlib import Path
 
 import mujoco
@@ -217,6 +218,20 @@ def test_from_mjcf_reproduces_builtin_h1_metadata():
     # picklable (vector-env workers copy envs so), and the copy builds the same model
     copied = pickle.loads(pickle.dumps(robot)).spec().compile()
     np.testing.assert_array_equal(copied.actuator_gainprm, model.actuator_gainprm)
+
+
+def test_from_mjcf_reads_torque_limits_of_position_servos_from_their_force_range(tmp_path):
+    """A file driving its joints with position servos: their ctrlrange is an angle, the torque
+    limit is the forcerange (here the original motors' ranges)."""
+    h1 = get_robot("h1")
+    text = reference_path("h1").read_text()
+    servo = re.sub(r'<motor ([^>]*?)ctrlrange="([^"]+)"', r'<position \1kp="100" ctrlrange="-1.57 1.57" '
+                   r'forcelimited="true" forcerange="\2"', text)
+    assert servo.count("<position") == 19
+    path = tmp_path / "h1_servos.xml"
+    path.write_text(servo)
+    robot = from_mjcf(path, upper=h1.upper, lower=h1.lower, feet=H1_FEET)
+    np.testing.assert_allclose(robot.torque_limit, h1.torque_limit)
 
 
 def test_from_mjcf_robot_simulates():

@@ -215,10 +215,19 @@ def test_off_leaves_everything_nominal(sims):
     dict(friction=(1.1, 0.2)), dict(link_mass_scale=(float("nan"), 1.3)), dict(kp_scale=(0.75, float("inf"))),
     dict(kd_scale=(1.25, 0.75)), dict(base_com_offset=(0.0, float("nan"))), dict(control_delay=(0.06, 0.02)),
     dict(control_delay=(-0.01, 0.02)), dict(push_interval=0.0), dict(push_interval=-1.0),
+    # ranges that make every world diverge, or its servos push the wrong way
+    dict(friction=(-1.0, -0.5)), dict(link_mass_scale=(-1.0, -0.5)), dict(link_mass_scale=(0.0, 1.0)),
+    dict(kp_scale=(-2.0, -1.0)), dict(kd_scale=(-0.5, 1.0)), dict(push_velocity=float("nan")),
+    dict(push_velocity=-1.0),
 ])
 def test_invalid_randomization_rejected(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         Randomization(**bad)
+
+
+def test_a_push_interval_shorter_than_a_policy_step_is_refused():
+    with pytest.raises(ValueError, match="push_interval 0.009 s is shorter than half a policy step"):
+        make(randomization=only(push_interval=0.009))
 
 
 # ------------------------------------------------------------------------- control delay

@@ -49,6 +49,26 @@ def _free_body(spec: mujoco.MjSpec) -> mujoco.MjsBody:
     raise ValueError("the MJCF has no free joint: a floating-base humanoid is required")
 
 
+def _torque_limit(model: mujoco.MjModel, joint: int, path: Path) -> float:
+    """The joint's torque limit from the file: a motor's control range times its gear (a motor's
+    control is a torque), else an actuator's force range, else the joint's actuatorfrcrange. Only
+    actuators that drive this joint count; a position servo's control range is an angle."""
+    for a in range(model.nu):
+        if model.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT or model.actuator_trnid[a, 0] != joint:
+            continue
+        gear = abs(model.actuator_gear[a, 0])
+        is_motor = (model.actuator_gaintype[a] == mujoco.mjtGain.mjGAIN_FIXED
+                    and model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_NONE)
+        if is_motor and model.actuator_ctrllimited[a]:
+            return float(np.max(np.abs(model.actuator_ctrlrange[a])) * model.actuator_gainprm[a, 0] * gear)
+        if model.actuator_forcelimited[a]:
+            return float(np.max(np.abs(model.actuator_forcerange[a])))
+    if model.jnt_actfrclimited[joint]:
+        return float(np.max(np.abs(model.jnt_actfrcrange[joint])))
+    raise ValueError(f"{path}: joint {model.joint(joint).name!r} has no torque limit (a motor's ctrlrange, "
+                     f"an actuator's forcerange, or the joint's actuatorfrcrange)")
+
+
 @dataclass(frozen=True)
 class MjcfSpec:
     """Builds the robot's spec from the user's file: a picklable spec factory (a closure is not),
@@ -127,18 +147,7 @@ def from_mjcf(
             return np.array([float(value[n]) for n in joint_names])
         return np.full(len(joint_names), float(value))
 
-    torque = np.zeros(len(joint_names))
-    for k, jname in enumerate(joint_names):
-        jid = model.joint(jname).id
-        limit = 0.0
-        for a in range(model.nu):
-            if model.actuator_trnid[a, 0] == jid and model.actuator_ctrllimited[a]:
-                limit = float(np.max(np.abs(model.actuator_ctrlrange[a])) * abs(model.actuator_gear[a, 0]))
-        if limit == 0.0 and model.jnt_actfrclimited[jid]:
-            limit = float(np.max(np.abs(model.jnt_actfrcrange[jid])))
-        if limit == 0.0:
-            raise ValueError(f"{path}: joint {jname!r} has no torque limit (motor ctrlrange or actuatorfrcrange)")
-        torque[k] = limit
+    torque = np.array([_torque_limit(model, model.joint(jname).id, path) for jname in joint_names])
     kp_arr, kd_arr = per_joint(kp, "kp"), per_joint(kd, "kd")
     defaults = per_joint(default_pose or {n: 0.0 for n in joint_names}, "default_pose")
     height = float(model.body(base.name).pos[2]) if base_height is None else float(base_height)

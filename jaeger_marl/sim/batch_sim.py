@@ -92,6 +92,9 @@ class BatchSim:
 
         self._push_every = (int(round(self.randomization.push_interval / self.policy_dt))
                             if self.randomization.push_interval else 0)
+        if self.randomization.push_interval and self._push_every == 0:
+            raise ValueError(f"randomization.push_interval {self.randomization.push_interval} s is "
+                             f"shorter than half a policy step ({self.policy_dt} s): no push would happen")
         self.episode_steps = np.zeros(n, dtype=np.int64)
 
         self._bind_views()

@@ -45,10 +45,19 @@ class Randomization:
                 lo, hi = value
                 if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
                     raise ValueError(f"randomization.{f.name}: invalid range {value}")
-        if self.control_delay is not None and self.control_delay[0] < 0:
-            raise ValueError(f"randomization.control_delay must be >= 0, got {self.control_delay}")
-        if self.push_interval is not None and self.push_interval <= 0:
+        # Lower bounds that keep the physics meaningful: a scale or friction below them makes
+        # every world diverge or its servos push the wrong way.
+        for name, lowest, strict in (("control_delay", 0.0, False), ("friction", 0.0, False),
+                                     ("link_mass_scale", 0.0, True), ("kp_scale", 0.0, True),
+                                     ("kd_scale", 0.0, False)):
+            value = getattr(self, name)
+            if value is not None and (value[0] <= lowest if strict else value[0] < lowest):
+                raise ValueError(f"randomization.{name} must be {'>' if strict else '>='} {lowest:g}, "
+                                 f"got {value}")
+        if self.push_interval is not None and not self.push_interval > 0:
             raise ValueError(f"randomization.push_interval must be > 0, got {self.push_interval}")
+        if not (np.isfinite(self.push_velocity) and self.push_velocity >= 0):
+            raise ValueError(f"randomization.push_velocity must be a finite speed >= 0, got {self.push_velocity}")
 
     @classmethod
     def off(cls) -> "Randomization":
