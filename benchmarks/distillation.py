@@ -13,13 +13,14 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import shlex
 import subprocess
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from jaeger_marl.agents.evaluate import markdown_table  # noqa: E402
+from jaeger_marl.agents.evaluate import markdown_table
+from jaeger_marl.atomic import atomic_write
+from provenance import git_revision, machine
 
 OUT = Path(__file__).with_name("results") / "distillation.md"
 GRID = "runs/tracking/h1-{mode}-jaeger-s0-budget/checkpoints/last.pt"
@@ -39,19 +40,26 @@ def main() -> int:
     command = ["jaeger-marl", "distill", "--root", args.root, "--pose", args.pose,
                "--frames", str(args.frames), "--run-dir", args.run_dir]
     eval_json = Path(args.run_dir) / "eval.json"
-    if not eval_json.exists():
+    if eval_json.exists():  # a finished run is reported again, but only for the arguments it was made with
+        made_with = (Path(args.run_dir) / "command.txt").read_text().splitlines()[-1]
+        if made_with != shlex.join(command):
+            parser.error(f"--run-dir {args.run_dir} holds a run made by `{made_with}`, not these "
+                         "arguments; pass another --run-dir")
+    else:
         subprocess.run([sys.executable, "-m", "jaeger_marl.cli", *command[1:]], check=True)
     tables = json.loads(eval_json.read_text())
     lines = ["# Distillation: one network for root and pose mode", "",
              f"Command: `{' '.join(command)}`  ",
              f"Summary: `python {' '.join(sys.argv)}`  ",
+             f"Machine: {machine()}; git {git_revision()}  ",
              f"Date: {datetime.date.today()}; {args.frames:,} distillation frames (half per mode), "
              "DAgger (the student acts, the matching teacher labels); evaluation on held-out clips, "
              "32 robots x 10 s, deterministic actions.", ""]
     for mode, rows in tables.items():
         lines += [f"## {mode} mode", "", markdown_table(rows), ""]
-    OUT.write_text("\n".join(lines))
-    print(OUT.read_text())
+    with atomic_write(OUT) as f:
+        f.write("\n".join(lines).encode())
+    print("\n".join(lines))
     return 0
 
 

@@ -20,6 +20,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from jaeger_marl.atomic import atomic_write
+
 OUT = Path(__file__).with_name("results") / "learning"
 
 
@@ -88,13 +90,18 @@ def main() -> int:
         run_dir = Path(args.from_run)
     else:
         run_dir = Path(args.run_dir)
+        if run_dir.exists():
+            parser.error(f"--run-dir {run_dir} already holds a run: summarise it with --from-run "
+                         f"{run_dir}, or pass another --run-dir")
         train(run_dir, args.minutes, args.set)
     command = (run_dir / "command.txt").read_text().strip().splitlines()
     OUT.mkdir(parents=True, exist_ok=True)
     for name in ("learning_curve.png", "eval.json", "config.json", "metrics.csv"):
         shutil.copy(run_dir / name, OUT / name)
-    (OUT / "README.md").write_text(summarise(run_dir, command))
-    print((OUT / "README.md").read_text())
+    summary = summarise(run_dir, command)
+    with atomic_write(OUT / "README.md") as f:  # last: the files it describes are in place
+        f.write(summary.encode())
+    print(summary)
     return 0
 
 

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from jaeger_marl.atomic import atomic_write
 from jaeger_marl.motion.direct_copy import DirectCopy
 from jaeger_marl.motion.features import pose_features
 from jaeger_marl.motion.ik import TEACHER_SMOOTHNESS, IKConfig, KeypointModel, solve_ik
@@ -304,11 +305,14 @@ def main(argv=None) -> int:
         lines += [f"- {v}" for v in verdicts(rows, timing, smooth_name)] + [""]
         print("\n".join(lines[-8:]), flush=True)
     plot_path = args.out.with_suffix(".png")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    plot(results, plot_path)
-    lines.append(f"Plot: `{plot_path.name}` (same command).")
-    args.out.write_text("\n".join(lines) + "\n")
-    print(f"wrote {args.out} and {plot_path}")
+    try:  # matplotlib comes with the [train] extra; the table is the result, the plot a view of it
+        plot(results, plot_path)
+        lines.append(f"Plot: `{plot_path.name}` (same command).")
+    except ImportError:
+        print("matplotlib is not installed ([train] extra): no plot", flush=True)
+    with atomic_write(args.out) as f:
+        f.write(("\n".join(lines) + "\n").encode())
+    print(f"wrote {args.out}")
     return 0
 
 

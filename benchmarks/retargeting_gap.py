@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import shlex
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +31,9 @@ from jaeger_marl.motion.mlp import MLPRetargeter, default_weights_path
 from jaeger_marl.motion.retarget import IKMethod, Retargeter
 from jaeger_marl.motion.sources.holosoma import fetch_omomo, load_omomo
 from jaeger_marl.motion.sources.procedural import procedural_motion
+from jaeger_marl.atomic import atomic_write
 from jaeger_marl.robots import ROBOT_NAMES, get_robot
+from provenance import git_revision, machine
 
 HERE = Path(__file__).resolve().parent
 AXES = "xyz"
@@ -81,17 +85,19 @@ def main(argv=None) -> int:
     p.add_argument("--cache", type=Path, default=HERE / ".cache", help="where the OMOMO clips are fetched to")
     p.add_argument("--out", type=Path, default=HERE / "results" / "retargeting_gap.md")
     args = p.parse_args(argv)
+    given = sys.argv[1:] if argv is None else argv
     torch.set_num_threads(1)
     clips = {"procedural seed 10001 (held out)": procedural_motion(20.0, seed=10_001)}
     clips.update({path.stem: load_omomo(path) for path in fetch_omomo(args.cache)})
     lines = ["# Where the MLP retargeter trails the IK on real motion", "",
-             f"- command: `python benchmarks/retargeting_gap.py --robot {args.robot}`",
-             f"- date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; IK: per frame, "
-             f"{args.ik_iterations} iterations; MLP: the shipped weights", ""]
+             f"- command: `{shlex.join(['python', 'benchmarks/retargeting_gap.py', *given])}`",
+             f"- date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; git "
+             f"{git_revision()}; machine: {machine()}",
+             f"- IK: per frame, {args.ik_iterations} iterations; MLP: the shipped weights", ""]
     for name in ROBOT_NAMES if args.robot == "all" else (args.robot,):
         lines += robot_section(name, clips, args.ik_iterations)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines))
+    with atomic_write(args.out) as f:
+        f.write("\n".join(lines).encode())
     print(f"wrote {args.out}")
     return 0
 

@@ -35,7 +35,7 @@ import numpy as np
 
 from jaeger_marl.robots import ROBOT_NAMES, get_robot
 from jaeger_marl.sim import BatchSim, Randomization
-from provenance import git_revision
+from provenance import git_revision, machine
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_OUT = HERE / "results" / "throughput.md"
@@ -524,19 +524,6 @@ class Row:
         return self.rate / self.limit
 
 
-def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return f"{cpu}, {os.cpu_count()} logical cores ({usable} usable)"
-
-
 def header(args: argparse.Namespace, command: str) -> list[str]:
     robots = [get_robot(r) for r in args.robots]
     timing = ", ".join(f"{r.name} {r.sim_dt:g} s x {r.decimation}" for r in robots)
@@ -732,7 +719,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     print("\n".join(lines), flush=True)
     for robot in args.robots:
         rows: list[Row] = []
-        grid = cells(robot, args.worlds, args.threads)
+        # only cells some chosen row kind applies to (the PettingZoo rows, say, are N = 1 only)
+        grid = [c for c in cells(robot, args.worlds, args.threads) if any(k.applies(c) for k in args.kinds)]
         for i, cell in enumerate(grid, 1):
             new = run_cell(cell, args)
             rows += new

@@ -3,8 +3,9 @@ the two ablation tables): every recipe trained with the same frame budget, then 
 paper's protocol on clips held out from training.
 
 Each cell of the grid (robot x mode x recipe x seed) is one ``jaeger-marl train`` run in
-``--runs-dir``; its evaluation (``jaeger-marl eval``'s numbers: deterministic actions, 32 robots,
-10 s episodes, root mode with random commands in the training ranges) is appended to
+``--runs-dir``; its evaluation (the one ``jaeger-marl train`` ends with: deterministic actions,
+``--episodes`` robots (32) for ``--seconds`` (10 s), on the worlds of seed ``run.seed + 1000``,
+root mode with random commands in the training ranges) is appended to
 ``benchmarks/results/tracking/cells.json``. Cells already there are skipped and a killed cell's
 run is resumed, so a grid can be completed over several sittings; the tables, the plot and the
 marl-eval JSON are regenerated from every cell on record.
@@ -28,10 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from jaeger_marl.agents.evaluate import POSE_METRICS, ROOT_METRICS  # noqa: E402
-from provenance import git_revision  # noqa: E402
+from jaeger_marl.agents.evaluate import POSE_METRICS, ROOT_METRICS
+from jaeger_marl.atomic import atomic_write
+from provenance import git_revision, machine
 
 OUT = Path(__file__).with_name("results") / "tracking"
 RECIPES = ("jaeger", "jaeger-no-init", "jaeger-single", "rsl_rl")
@@ -63,22 +63,24 @@ def run_cell(robot: str, mode: str, recipe: str, seed: int, budget: str, runs_di
     if recipe == "rsl_rl" and run_dir.exists() and not (run_dir / "eval.json").exists():
         print(f"{run_dir}: an unfinished rsl_rl run (it keeps no checkpoint) is started again")
         shutil.rmtree(run_dir)
-    if (run_dir / "checkpoints" / "last.pt").exists() and not (run_dir / "eval.json").exists():
+    command = ["jaeger-marl", "train", "--robot", robot, "--mode", mode, "--recipe", recipe,
+               "--preset", preset, "--run-dir", str(run_dir),
+               "--set", f"run.total_frames={frames}", "--set", f"run.seed={seed}",
+               "--set", f"run.eval_episodes={episodes}", "--set", f"run.eval_seconds={seconds:g}"]
+    resumed = (run_dir / "checkpoints" / "last.pt").exists() and not (run_dir / "eval.json").exists()
+    if resumed:  # a killed cell goes on from its checkpoint; its record keeps the command it began with
         command = ["jaeger-marl", "train", "--resume", str(run_dir)]
-    else:
-        command = ["jaeger-marl", "train", "--robot", robot, "--mode", mode, "--recipe", recipe,
-                   "--preset", preset, "--run-dir", str(run_dir),
-                   "--set", f"run.total_frames={frames}", "--set", f"run.seed={seed}",
-                   "--set", f"run.eval_episodes={episodes}", "--set", f"run.eval_seconds={seconds:g}"]
     if not (run_dir / "eval.json").exists():
         print(f"\n=== {cell_key(robot, mode, recipe, seed, budget)}: {' '.join(command)}", flush=True)
         # The CLI of this interpreter's install, whether or not its scripts are on PATH.
         subprocess.run([sys.executable, "-m", "jaeger_marl.cli", *command[1:]], check=True)
     rows = json.loads((run_dir / "eval.json").read_text())
+    began_with = (run_dir / "command.txt").read_text().splitlines()[0]
     return {"robot": robot, "mode": mode, "recipe": recipe, "seed": seed, "budget": budget,
             "frames": frames, "preset": preset, "metrics": rows["trained"],
             "zero_action": rows["zero-action"], "date": str(datetime.date.today()),
-            "git": git_revision(), "command": " ".join(command)}
+            "git": git_revision(), "machine": machine(), "episodes": episodes, "seconds": seconds,
+            "command": began_with, "resumed": resumed}
 
 
 # ------------------------------------------------------------------------------------ report
@@ -107,21 +109,30 @@ def grouped(cells: dict, budget: str) -> dict:
     return out
 
 
+def sample_std(values: np.ndarray) -> float:
+    """The spread over seeds (ddof 1: a handful of seeds); 0 for a single one."""
+    values = values[np.isfinite(values)]
+    return float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+
+
 def provenance(cells: dict, budget: str, robot: str, mode: str) -> str:
-    """Which code and when: the cells' git revisions (recorded since 2026-12-18) and dates."""
+    """Which code, machine and evaluation: the cells' git revisions and machines (recorded since
+    2026-12-18), dates and evaluation sizes."""
     mine = [c for c in cells.values() if (c["budget"], c["robot"], c["mode"]) == (budget, robot, mode)]
-    revisions = sorted({c.get("git", "not recorded") for c in mine})
-    dates = sorted({c["date"] for c in mine})
-    return f"Cells run on {', '.join(dates)}, at git {', '.join(revisions)}."
+    seen = lambda key: ", ".join(sorted({str(c.get(key, "not recorded")) for c in mine}))
+    evaluations = sorted({(c.get("episodes", 32), c.get("seconds", 10.0)) for c in mine})
+    return (f"Cells run on {seen('date')}, at git {seen('git')}, on {seen('machine')}; evaluated on "
+            + ", ".join(f"{n} robots x {t:g} s" for n, t in evaluations) + ".")
 
 
 def markdown(cells: dict, budget: str) -> str:
     preset, frames = BUDGETS[budget]
     lines = [f"## Budget `{budget}`", "",
              f"Every recipe: preset `{preset}`, {frames:,} training frames per run (equal budgets), "
-             "evaluated on clips held out from training: deterministic actions, 32 robots x 10 s per "
-             "seed, errors averaged over the frames a robot is up and its episode running (10 s, "
-             "or in pose mode until its clip ends). Mean ± std over seeds; lower is better except "
+             "evaluated on clips held out from training: deterministic actions, the robots and "
+             "seconds each table states, per seed; errors averaged over the frames a robot is up and "
+             "its episode running (until the seconds end, or in pose mode its clip). Mean ± sample "
+             "std over seeds; lower is better except "
              "survival (the fraction of robots that did not fall before their episode ended) and "
              "mean_survival_s (s). `zero-action` = the same robots with zero actions (the "
              "default-pose PD servo), for scale.", "",
@@ -139,7 +150,7 @@ def markdown(cells: dict, budget: str) -> str:
             cols = []
             for name in names:
                 values = np.array([r[name] for r in runs], dtype=float)
-                cols.append(f"{np.nanmean(values):.3f} ± {np.nanstd(values):.3f}")
+                cols.append(f"{np.nanmean(values):.3f} ± {sample_std(values):.3f}")
             lines.append(f"| {recipe} (n={len(runs)}) | " + " | ".join(cols) + " |")
         lines.append("")
     lines += [f"![tracking, budget {budget}](tracking-{budget}.png)", ""]
@@ -165,13 +176,14 @@ def plot(cells: dict, budget: str, path: Path) -> Path:
                 continue
             values = [[r[names[col]] for r in table[recipe]] for recipe in recipes]
             ax.bar(range(len(recipes)), [np.nanmean(v) for v in values],
-                   yerr=[np.nanstd(v) for v in values], color=[f"C{i}" for i in range(len(recipes))],
+                   yerr=[sample_std(np.array(v, dtype=float)) for v in values], color=[f"C{i}" for i in range(len(recipes))],
                    capsize=3)
             ax.set_xticks(range(len(recipes)), recipes, rotation=60, ha="right", fontsize=7)
             ax.set_title(f"{robot} {mode}: {names[col]}", fontsize=8)
             ax.tick_params(axis="y", labelsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_write(path) as f:
+        fig.savefig(f, dpi=110, format="png")
     plt.close(fig)
     return path
 
@@ -197,12 +209,14 @@ def report(cells: dict) -> None:
     sections = ["# Tracking benchmark and ablations", "",
                 "The paper's root-mode and pose-mode tables and its two ablation tables, measured on this "
                 "machine at the budgets below (rows = recipes). See docs/training.md for the recipes.", ""]
-    for budget in budgets:
+    for budget in budgets:  # the files the summary points at first, the summary last, each whole
         sections.append(markdown(cells, budget))
-        (OUT / f"marl_eval-{budget}.json").write_text(json.dumps(marl_eval_json(cells, budget), indent=1))
+        with atomic_write(OUT / f"marl_eval-{budget}.json") as f:
+            f.write(json.dumps(marl_eval_json(cells, budget), indent=1).encode())
         plot(cells, budget, OUT / f"tracking-{budget}.png")
-    (OUT / "README.md").write_text("\n".join(sections))
-    print((OUT / "README.md").read_text())
+    with atomic_write(OUT / "README.md") as f:
+        f.write("\n".join(sections).encode())
+    print("\n".join(sections))
 
 
 def main() -> int:

@@ -141,7 +141,11 @@ def main() -> int:
         f"Machine: {cpu}, {os.cpu_count()} cores; torch {torch.__version__}; "
         f"{datetime.date.today()}  ",
         f"H1, root mode, N = {args.worlds} worlds, frames per batch = 48 x N; the training rate includes "
-        "collection, GAE and the PPO update (2 epochs x 4 minibatches).",
+        "collection, GAE and the PPO update (2 epochs x 4 minibatches), recipe `rl` (plain MAPPO; "
+        "the `jaeger` recipe of `jaeger-marl train` also runs a frozen base copy during its init "
+        "stage). MuJoCo threads (`task.nthread`) per preset: "
+        + ", ".join(f"{p} {load_config(p).task.get('nthread', 1)}" for p in args.presets.split(","))
+        + f", on {os.cpu_count()} cores.",
         "",
         "| preset | GTrXL width | env-only frames/s (median of 3: before, after training, last) | "
         "training frames/s | ratio (target >= 0.4) | "
