@@ -182,12 +182,7 @@ class BatchSim:
         ``qpos``/``qvel`` optionally give the start state per reset world ([k, nq] / [k, nv]).
         Returns the indices of the worlds that were reset.
         """
-        if worlds is not None and np.asarray(worlds).dtype == bool:
-            # Cast to int, a mask such as [F, F, T] would silently reset worlds 0, 0, 1, not 2.
-            raise ValueError("worlds: give indices (e.g. np.flatnonzero(mask)), not a boolean mask")
-        ids = self._world if worlds is None else np.asarray(worlds, dtype=np.int64).reshape(-1)
-        if ids.size and (ids.min() < 0 or ids.max() >= self.num_worlds):
-            raise ValueError(f"worlds: indices must be in [0, {self.num_worlds}), got {ids.tolist()}")
+        ids = self._world if worlds is None else self.world_ids(worlds)
         k, m = len(ids), self.model
         q = np.broadcast_to(self.default_qpos(), (k, m.nq)) if qpos is None else self._checked(
             qpos, (k, m.nq), "qpos")
@@ -212,6 +207,17 @@ class BatchSim:
         self._prev_joint_vel[ids] = self.joint_vel[ids]
         self.joint_acc[ids] = 0.0
         self._read_sensors()
+        return ids
+
+    def world_ids(self, worlds: Sequence[int] | np.ndarray) -> np.ndarray:
+        """``worlds`` as checked int64 indices; a ValueError for a boolean mask (cast to int,
+        [F, F, T] would name worlds 0, 0, 1) or an index out of range."""
+        given = np.asarray(worlds)
+        if given.dtype == bool:
+            raise ValueError("worlds: give indices (e.g. np.flatnonzero(mask)), not a boolean mask")
+        ids = given.astype(np.int64).reshape(-1)
+        if ids.size and (ids.min() < 0 or ids.max() >= self.num_worlds):
+            raise ValueError(f"worlds: indices must be in [0, {self.num_worlds}), got {ids.tolist()}")
         return ids
 
     def _write_state(self, w: int, qpos: np.ndarray, qvel: np.ndarray) -> None:

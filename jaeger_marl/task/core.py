@@ -244,7 +244,8 @@ class WbcTask:
     # ---------------------------------------------------------------------------------- reset
     def reset(self, worlds: Optional[Sequence[int] | np.ndarray] = None) -> np.ndarray:
         """Start new episodes in ``worlds`` (all by default); returns their indices."""
-        ids = np.arange(self.num_worlds) if worlds is None else self._world_ids(worlds)
+        # checked before any state changes: a rejected reset changes nothing
+        ids = np.arange(self.num_worlds) if worlds is None else self.sim.world_ids(worlds)
         if ids.size == 0:
             return ids
         lib, k = self.library, ids.size
@@ -272,16 +273,6 @@ class WbcTask:
         self.sim.diverged[ids] = False  # a new episode has not diverged (yet)
         kernels.after_reset(self._arrays, ids, self.config.amplitude_scale,
                             self.config.hold_upper_default)
-        return ids
-
-    def _world_ids(self, worlds) -> np.ndarray:
-        """Checked world indices, before any state changes (a rejected reset changes nothing)."""
-        given = np.asarray(worlds)
-        if given.dtype == bool:  # cast to int, [F, F, T] would reset worlds 0, 0, 1
-            raise ValueError("worlds: give indices (e.g. np.flatnonzero(mask)), not a boolean mask")
-        ids = given.astype(np.int64).reshape(-1)
-        if ids.size and (ids.min() < 0 or ids.max() >= self.num_worlds):
-            raise ValueError(f"worlds: indices must be in [0, {self.num_worlds}), got {ids.tolist()}")
         return ids
 
     def _sample_commands(self, ids: np.ndarray) -> None:
