@@ -139,8 +139,8 @@ class Curriculum(TrainerHookBase):
                  companions: dict, total_frames: int, full_amplitude: float,
                  carrier: Callable[[], Optional[TensorDictBase]] = lambda: None):
         """``cfg`` must have passed :func:`check_curriculum` (MappoRun checks it first).
-        ``carrier``: the collector's next root (None before collection), whose memories the
-        base snapshot resets."""
+        ``carrier``: the collector's next root (None before collection), where the base
+        snapshot sets the base's memory to the lower actor's."""
         self.cfg, self.policy, self.task, self.stepper = cfg, policy, task, stepper
         self.carrier = carrier
         self.companions, self.total_frames, self.full_amplitude = companions, total_frames, full_amplitude

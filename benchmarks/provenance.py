@@ -21,8 +21,9 @@ def git_revision() -> str:
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, check=True,
                              capture_output=True, text=True).stdout.strip()
-        changed = subprocess.run(["git", "status", "--porcelain", "--", *MEASURED, ":(exclude)benchmarks/results"],
-                                 cwd=HERE.parent, check=True, capture_output=True, text=True).stdout.splitlines()
+        status = ["git", "status", "--porcelain", "--", *MEASURED, ":(exclude)benchmarks/results"]
+        changed = subprocess.run(status, cwd=HERE.parent, check=True, capture_output=True,
+                                 text=True).stdout.splitlines()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     folders = sorted({line[3:].split("/", 1)[0] for line in changed})

@@ -190,7 +190,9 @@ class HumanoidWbcTorchEnv(EnvBase):
         following = self._output(with_reward=False)
         everyone = finished.size == self.num_worlds  # TorchRL then merges by update: kept as they are
         for key, value in carried:
-            following.set(key, value if everyone else value.masked_fill(done.view(-1, *[1] * (value.ndim - 1)), 0))
+            if not everyone:
+                value = value.masked_fill(done.view(-1, *[1] * (value.ndim - 1)), 0)
+            following.set(key, value)
         return tensordict, following
 
     def _set_seed(self, seed: Optional[int]) -> None:
