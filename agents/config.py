@@ -76,7 +76,7 @@ class RunConfig:
     seed: int = 0
     device: str = "cpu"
     run_dir: str = "runs"
-    name: str = ""  # defaults to robot-mode-preset-seed
+    name: str = ""  # defaults to robot-mode-recipe-preset-seed
     checkpoint_every_frames: int = 500_000
     max_minutes: float = 0.0  # stop (with a checkpoint) after this much wall time; 0 = no limit
     eval_episodes: int = 16
