@@ -368,7 +368,7 @@ CONFIG_TEXT = {
     "motion_library": "path of a `MotionLibrary` .npz; `None` = procedural clips",
     "procedural_clips": "number of procedural clips when `motion_library` is `None`",
     "clips": "which clips the task draws: `\"all\"`, or the seeded split `\"train\"` / held-out `\"eval\"` (the evaluation set; training presets use `\"train\"`)",
-    "holdout_fraction": "fraction of the clips held out as the `\"eval\"` set",
+    "holdout_fraction": "fraction of the source motions held out as the `\"eval\"` set (the pieces `name#k` curation cut from one capture stay together)",
     "ang_vel_scale": "observation scale of angular velocity and the yaw-rate command",
     "dof_pos_scale": "observation scale of q − q_default",
     "dof_vel_scale": "observation scale of q̇",

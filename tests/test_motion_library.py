@@ -219,6 +219,21 @@ def test_split_is_disjoint_complete_and_seeded():
     assert len(tiny_held) == 1 and len(tiny_train) == 9  # always holds out one, keeps one
 
 
+def test_split_keeps_the_pieces_of_one_capture_on_one_side():
+    """Curation cuts a capture into name#0, name#1, ...: all of them are trained on, or all held out."""
+    import dataclasses
+
+    lib = procedural_library(get_robot("h1"), 9, duration=1.0, seed=0)
+    names = ["a#0", "a#1", "a#2", "b", "c#0", "c#1", "d", "e#0", "e#1"]
+    pieces = MotionLibrary(lib.robot, lib.joint_names,
+                           [dataclasses.replace(c, name=n) for c, n in zip(lib.clips, names)])
+    for seed in range(8):
+        train, held = pieces.split(0.4, seed=seed)
+        sources = lambda part: {n.split("#")[0] for n in part.names}
+        assert sources(train).isdisjoint(sources(held)) and len(sources(held)) == 2
+        assert sorted(train.names + held.names) == sorted(names)
+
+
 def test_split_needs_two_clips():
     with pytest.raises(ValueError):
         procedural_library(get_robot("h1"), 1, duration=1.0).split(0.5)

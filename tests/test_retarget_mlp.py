@@ -98,6 +98,11 @@ def test_streaming_equals_batched(tiny, motion):
         out = stream(joints[t])
         np.testing.assert_allclose(out, batched[t], atol=1e-4)
     assert stream(joints[0]) is out  # one preallocated buffer, reused every call
+    # a tracking dropout (every joint at the origin) reads as the batched path reads it
+    dropout = np.zeros((2, *motion.positions.shape[1:]))
+    at_origin = type(motion)(motion.name, motion.fps, dropout, motion.joint_names, motion.source)
+    expected, _ = mlp.predict(pose_features(fit.targets(at_origin), fit.keypoints))
+    np.testing.assert_allclose(stream(joints[0] * 0.0), expected[0], atol=1e-4)
 
 
 def test_streaming_rejects_a_fit_with_other_keypoints(tiny, motion):
@@ -216,6 +221,8 @@ def test_unlabelled_poses_are_learned_through_the_keypoint_term_alone():
     assert crouch_error(with_crouch) < 0.5 * crouch_error(without)
     with pytest.raises(ValueError, match="unlabelled poses"):
         train_mlp(robot, pairs, config, log=lambda s: None, unlabelled=goal[:, :-3])
+    with pytest.raises(ValueError, match="invalid TrainConfig"):  # a batch with no labelled row
+        TrainConfig(batch=4, unlabelled_fraction=0.9)
     motion = procedural_motion(2.0, seed=3)
     fit = fit_skeleton(robot, motion, kps)
     np.testing.assert_allclose(pose_inputs(robot, [motion]), pose_features(fit.targets(motion), kps))

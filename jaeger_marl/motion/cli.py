@@ -70,7 +70,8 @@ def _add_source_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bvh-up-axis", default="y", choices=("y", "z"))
     p.add_argument("--procedural", type=int, default=0, metavar="N", help="add N procedural clips")
     p.add_argument("--clip-seconds", type=float, default=15.0, help="length of procedural clips")
-    p.add_argument("--seed", type=int, default=0, help="seed of the procedural clips")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the procedural clips (train-retargeter: also the training seed)")
     p.add_argument("--ik-iterations", type=int, default=300)
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (the IK's small tensors gain little from more, and "

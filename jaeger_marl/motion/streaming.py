@@ -64,7 +64,9 @@ class StreamingRetargeter:
         left, right = kp[self._left].tolist(), kp[self._right].tolist()
         dx, dy = left[0] - right[0], left[1] - right[1]
         norm = (dx * dx + dy * dy) ** 0.5
-        c, s = dy / norm, -dx / norm  # heading = hip direction turned by -90 deg
+        # heading = hip direction turned by -90 deg; hips on top of each other (a tracking dropout
+        # at the origin) read as hip direction 0, as the batched path's arctan2(0, 0) does
+        c, s = (dy / norm, -dx / norm) if norm > 1e-12 else (0.0, -1.0)
         rot[0, 0] = rot[1, 1] = c  # feat = kp @ Rz(-heading)^T: x' = c x + s y, y' = -s x + c y
         rot[1, 0], rot[0, 1] = s, -s
         np.matmul(kp, rot, out=self._feat)

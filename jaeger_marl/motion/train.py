@@ -126,7 +126,8 @@ class TrainConfig:
             raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
         if (self.hidden < 1 or self.steps < 1 or self.batch < 1 or not self.learning_rate > 0
                 or not self.keypoint_weight >= 0 or not self.input_noise >= 0
-                or not 0 <= self.unlabelled_fraction < 1):
+                or not 0 <= self.unlabelled_fraction < 1
+                or round(self.unlabelled_fraction * self.batch) >= self.batch):  # no labelled row left
             raise ValueError(f"invalid TrainConfig {self}")
 
 

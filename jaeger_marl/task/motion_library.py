@@ -172,11 +172,17 @@ class MotionLibrary:
                              f"{list(self.joint_names)[:3]}..., not {robot_name!r}")
 
     def split(self, holdout_fraction: float, seed: int = 0) -> tuple["MotionLibrary", "MotionLibrary"]:
-        """(train, evaluation) libraries with a seeded, disjoint split of the clips."""
-        if len(self) < 2:
-            raise ValueError("need at least 2 clips to hold some out")
-        order = np.random.default_rng(seed).permutation(len(self))
-        n_eval = min(len(self) - 1, max(1, int(round(holdout_fraction * len(self)))))
-        pick = lambda idx: MotionLibrary(self.robot, self.joint_names, [self.clips[i] for i in sorted(idx)])
-        return pick(order[n_eval:]), pick(order[:n_eval])
+        """(train, evaluation) libraries with a seeded, disjoint split of the source motions: the
+        pieces curation cut from one capture (``name#0``, ``name#1``, ...) stay on one side, so no
+        capture is both trained on and evaluated on."""
+        sources = [name.split("#", 1)[0] for name in self.names]
+        motions = list(dict.fromkeys(sources))
+        if len(motions) < 2:
+            raise ValueError("need clips of at least 2 source motions to hold some out")
+        order = np.random.default_rng(seed).permutation(len(motions))
+        n_eval = min(len(motions) - 1, max(1, int(round(holdout_fraction * len(motions)))))
+        held_out = {motions[i] for i in order[:n_eval]}
+        pick = lambda keep: MotionLibrary(self.robot, self.joint_names,
+                                          [c for c, src in zip(self.clips, sources) if (src in held_out) == keep])
+        return pick(False), pick(True)
 
