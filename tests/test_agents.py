@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections import Counter
 import signal
 import subprocess
 import sys
@@ -258,9 +259,13 @@ def test_killed_run_resumes_to_the_same_result(tmp_path):
     for module in full:
         for key in full[module]:
             torch.testing.assert_close(resumed[module][key], full[module][key], rtol=0, atol=0)
-    frames = [int(line.split(",")[0]) for line in
-              (tmp_path / "cut" / "metrics.csv").read_text().splitlines()[1:]]
-    assert frames == sorted(frames)  # rows after the checkpoint were dropped, not duplicated
+    # rows logged after the checkpoint were dropped, not duplicated: the resumed log has exactly
+    # the full run's rows (fps aside: the first batch after a resume has no previous one to time)
+    def rows(run):
+        lines = (tmp_path / run / "metrics.csv").read_text().splitlines()[1:]
+        return Counter(tuple(line.split(",")[:2]) for line in lines if line.split(",")[1] != "fps")
+
+    assert rows("cut") == rows("full")
 
 
 def test_an_existing_run_is_never_overwritten(tmp_path):
@@ -289,6 +294,7 @@ def test_a_checkpoint_from_before_a_new_setting_still_resumes(tmp_path):
     torch.save(state, path)
     resumed = MappoRun(cfg, tmp_path / "a", progress_bar=False, resume=True)
     assert resumed.trainer.collected_frames == 64
+    assert TrainConfig.from_dict(state["config"]).run.update_threads == TrainConfig().run.update_threads
     resumed.close()
 
 

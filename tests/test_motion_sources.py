@@ -429,6 +429,11 @@ def test_filters_cut_glitches_and_infeasible_frames(walk):
     assert clean_human_motion(walk) == [walk]  # a clean clip stays whole
 
 
+def test_procedural_segment_lengths_must_be_positive():
+    with pytest.raises(ValueError, match="segment_seconds"):  # (0, 0) would loop forever
+        procedural_motion(2.0, segment_seconds=(0.0, 0.0))
+
+
 def test_a_one_frame_spike_at_the_capture_rate_is_cut_after_resampling(walk):
     """Resampling 120 Hz capture to 50 Hz low-passes a one-frame spike below the speed threshold;
     the glitch is judged at the capture rate, and the 50 Hz frames it reaches are dropped."""

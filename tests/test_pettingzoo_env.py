@@ -3,6 +3,7 @@ checking, rendering, and interop (TorchRL's PettingZooWrapper, SuperSuit vector 
 
 from __future__ import annotations
 
+import contextlib
 import pickle
 import warnings
 
@@ -45,16 +46,32 @@ def sample_actions(env, rng: np.random.Generator) -> dict[str, np.ndarray]:
 
 
 # --------------------------------------------------------------------------- PettingZoo's tests
+# PettingZoo reports many failures (NaN observations, an agent given a reward after it died) as
+# warnings: every warning fails the tests except these, which are this env's design (unbounded
+# observations, two agents of different sizes named for their body parts).
+BY_DESIGN = ("space value is -?infinity", "Agents have different (action|observation) space sizes",
+             "Observations are different shapes", "We recommend agents to be named")
+
+
+@contextlib.contextmanager
+def warnings_fail_except_by_design():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for message in BY_DESIGN:
+            warnings.filterwarnings("ignore", message=f".*{message}")
+        yield
+
+
 @pytest.mark.parametrize("robot,mode", COMBOS)
 def test_parallel_api(make, robot, mode):
-    parallel_api_test(make(robot, mode), num_cycles=120)
+    with warnings_fail_except_by_design():
+        parallel_api_test(make(robot, mode), num_cycles=120)
 
 
 @pytest.mark.parametrize("robot,mode", [("h1", "root"), ("h1_2", "pose")])
 def test_aec_api(robot, mode):
     env = humanoid_wbc_v0.env(robot=robot, mode=mode, episode_length_s=1.0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # agent naming, infinite bounds, different sizes: by design
+    with warnings_fail_except_by_design():
         api_test(env, num_cycles=60)
     env.close()
 
@@ -76,8 +93,7 @@ def test_different_seeds_differ(make):
 
 @pytest.mark.parametrize("robot,mode", [("h1", "root"), ("h1_2", "pose")])
 def test_state(make, robot, mode):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    with warnings_fail_except_by_design():
         state_test(humanoid_wbc_v0.env(robot=robot, mode=mode, episode_length_s=1.0),
                    make(robot, mode), num_cycles=30)
     env = make(robot, mode)

@@ -56,9 +56,12 @@ def test_retarget_with_a_joint_mapping(tmp_path, motion_file):
     np.savez(theirs, positions=data["positions"], fps=data["fps"], joint_names=np.array(names))
     mapping = tmp_path / "map.json"
     mapping.write_text(json.dumps({f"j_{n}": str(n) for n in data["joint_names"]}))
-    out = tmp_path / "lib.npz"
+    out, canonical = tmp_path / "lib.npz", tmp_path / "canonical.npz"
     assert main(["retarget", str(theirs), "--mapping", str(mapping), "--method", "direct", "--out", str(out)]) == 0
-    assert MotionLibrary.load(out).names == ("theirs",)
+    assert main(["retarget", str(motion_file), "--method", "direct", "--out", str(canonical)]) == 0
+    mapped = MotionLibrary.load(out)
+    assert mapped.names == ("theirs",)  # and every joint where the canonical file puts it:
+    np.testing.assert_array_equal(mapped.dof_pos, MotionLibrary.load(canonical).dof_pos)
 
 
 def test_retarget_errors_exit_2_without_writing(tmp_path, capsys):
@@ -95,7 +98,7 @@ def test_the_dropped_frame_count_counts_the_resampled_frames(tmp_path, capsys):
     out = tmp_path / "lib.npz"
     assert main(["retarget", str(path), "--method", "direct", "--out", str(out)]) == 0
     kept = int(MotionLibrary.load(out).length.sum())
-    assert f"(0 of {kept} frames dropped by curation)" in capsys.readouterr().out
+    assert kept == 102 and "(0 of 102 frames dropped by curation)" in capsys.readouterr().out
 
 
 def test_train_retargeter_records_its_command(tmp_path):

@@ -264,16 +264,20 @@ def test_control_delay_lags_the_response(sims, name):
 
 
 def test_partial_control_delay_applies_within_a_policy_step(sims):
-    """30 ms = 1.5 policy steps: the new target starts mid-way through the second step."""
-    delayed = sims(n=1, randomization=only(control_delay=(0.03, 0.03)))
-    held = sims(n=1, randomization=OFF)
-    new = default_targets(delayed) + 0.2
-    delayed.step(new)
-    held.step(default_targets(held))
-    np.testing.assert_array_equal(delayed.joint_pos, held.joint_pos)
-    delayed.step(new)
-    held.step(default_targets(held))
-    assert not np.array_equal(delayed.joint_pos, held.joint_pos)
+    """30 ms = 1.5 policy steps: the new target starts mid-way through the second step, so after
+    it the joints have moved less than with a 20 ms delay (the whole second step)."""
+    moved = {}
+    for delay in (0.02, 0.03):
+        delayed = sims(n=1, randomization=only(control_delay=(delay, delay)))
+        held = sims(n=1, randomization=OFF)
+        new = default_targets(delayed) + 0.2
+        delayed.step(new)
+        held.step(default_targets(held))
+        np.testing.assert_array_equal(delayed.joint_pos, held.joint_pos)  # not yet applied
+        delayed.step(new)
+        held.step(default_targets(held))
+        moved[delay] = np.abs(delayed.joint_pos - held.joint_pos).max()
+    assert 0.0 < moved[0.03] < 0.6 * moved[0.02]
 
 
 # --------------------------------------------------------------------------------- pushes

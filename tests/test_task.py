@@ -502,7 +502,8 @@ def test_reset_rejects_masks_and_bad_indices_before_changing_anything(tasks):
         np.testing.assert_array_equal(getattr(task, name), value)
 
 
-def test_a_new_episode_is_not_flagged_diverged(tasks):
+def test_a_new_episode_is_not_flagged_diverged(tasks, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs the blow-up to MUJOCO_LOG.TXT in the working directory
     task = tasks(n=2)
     task.sim.qvel[1] = 1e4
     task.step(np.zeros((2, task.robot.num_dof)))

@@ -378,7 +378,8 @@ def test_bad_actions_name_the_group():
     env.close()
 
 
-def test_reset_clears_reward_terms_and_reports_divergence():
+def test_reset_clears_reward_terms_and_reports_divergence(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs the blow-up to MUJOCO_LOG.TXT in the working directory
     env = HumanoidWbcTorchEnv("h1", "root", num_worlds=2, seed=0)
     td = env.reset()
     td = env.step(env.rand_action(td))

@@ -316,6 +316,8 @@ def procedural_motion(duration: float = 10.0, *, fps: float = 50.0, seed: int = 
         raise ValueError(f"unknown behaviour(s) {bad}; lower: {LOWER_BEHAVIOURS}, upper: {UPPER_BEHAVIOURS}")
     if arms not in ARM_RANGES:
         raise ValueError(f"arms must be one of {tuple(ARM_RANGES)}, got {arms!r}")
+    if not 0 < segment_seconds[0] <= segment_seconds[1]:  # else the segment loop never advances
+        raise ValueError(f"segment_seconds must be a range of positive lengths, got {segment_seconds}")
     if duration <= 0 or fps <= 0 or noise < 0:
         raise ValueError(f"need duration > 0, fps > 0, noise >= 0; got {duration}, {fps}, {noise}")
     rng = np.random.default_rng(seed)
