@@ -196,7 +196,7 @@ def test_procedural_library_is_seeded():
 
 @pytest.mark.parametrize("kwargs", [{"num_clips": 0}, {"duration": 0.0}])
 def test_procedural_library_rejects_bad_sizes(kwargs):
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="need num_clips >= 1 and duration > 0"):
         procedural_library(get_robot("h1"), **{"num_clips": 2, **kwargs})
 
 
@@ -235,7 +235,7 @@ def test_split_keeps_the_pieces_of_one_capture_on_one_side():
 
 
 def test_split_needs_two_clips():
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="at least 2 source motions"):
         procedural_library(get_robot("h1"), 1, duration=1.0).split(0.5)
 
 
@@ -270,5 +270,5 @@ def test_library_for_the_wrong_robot_rejected(tmp_path):
 
 
 def test_missing_library_path_rejected(tmp_path):
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(FileNotFoundError, match="absent.npz"):
         humanoid_wbc_v0.parallel_env("h1", motion_library=str(tmp_path / "absent.npz"))

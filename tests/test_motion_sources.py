@@ -89,7 +89,7 @@ def test_joint_npz_errors_name_file_and_field(tmp_path):
     garbage.write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="garbage.npz"):
         load_motion(garbage)
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(FileNotFoundError, match="absent.npz"):
         load_motion(tmp_path / "absent.npz")
     objects = tmp_path / "objects.npz"
     np.savez(objects, positions=np.zeros((3, 1, 3)), fps=50.0, joint_names=np.array(["Pelvis"], dtype=object))

@@ -76,7 +76,7 @@ def test_smoothness_term_reduces_frame_to_frame_jitter():
     smooth = solve_ik(model, noisy, kps, IKConfig(iterations=150, smoothness=10.0))
     d2 = lambda p: np.sqrt((np.diff(p.dof_pos, 2, axis=0) ** 2).mean())
     assert d2(smooth) < 0.5 * d2(rough)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="iterations >= 1"):
         IKConfig(iterations=0)
 
 

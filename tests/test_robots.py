@@ -264,7 +264,7 @@ def test_from_mjcf_rejects_unknown_group_joint():
 
 def test_from_mjcf_missing_file(tmp_path):
     h1 = get_robot("h1")
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(FileNotFoundError, match="absent.xml"):
         from_mjcf(tmp_path / "absent.xml", upper=h1.upper, lower=h1.lower, feet=H1_FEET)
 
 

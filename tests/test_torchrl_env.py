@@ -95,6 +95,8 @@ def test_rollout_layout(envs):
     torch.testing.assert_close(nxt["lower", "observation"][..., -3 * d:], nxt["upper", "observation"])
     torch.testing.assert_close(nxt["upper", "observation"][..., 0, -d:], nxt["state"][..., :d])
     # Actions stay within the spec and reach the task.
+    for g in GROUPS:
+        assert env.full_action_spec[g, "action"].is_in(td[g, "action"][:, -1])
     np.testing.assert_allclose(env.task.actions[:, env.groups["lower"]],
                                td["lower", "action"][:, -1, 0].numpy(), rtol=1e-6)
 
