@@ -88,8 +88,9 @@ def evaluate(cfg: TrainConfig, actor: Optional[Callable[[TensorDictBase], Tensor
                 break
             td = step_mdp(td)
     env.close()
-    up = frames > 0
-    result = {k: float((sums[k][up] / frames[up]).mean()) if up.any() else float("nan") for k in names}
+    scored = frames > 0
+    result = {k: float((sums[k][scored] / frames[scored]).mean()) if scored.any() else float("nan")
+              for k in names}
     result["survival"] = float(1.0 - fell.mean())
     result["mean_survival_s"] = float(frames.mean() * task.dt)
     result["mean_return"] = float(returns.mean())

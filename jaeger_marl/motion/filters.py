@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..task.motion_library import piece_name
 from .human import HumanMotion
 from .resample import source_reach
 
@@ -145,4 +146,4 @@ def clean_human_motion(motion: HumanMotion, criteria: HumanCriteria = HumanCrite
     pieces = keep_segments(human_frame_mask(motion, criteria, source), motion.fps, criteria.min_segment)
     if pieces == [(0, motion.num_frames)]:
         return [motion]
-    return [motion.frames(a, b, f"{motion.name}#{k}") for k, (a, b) in enumerate(pieces)]
+    return [motion.frames(a, b, piece_name(motion.name, k)) for k, (a, b) in enumerate(pieces)]

@@ -13,11 +13,16 @@ from .human import HumanMotion
 TARGET_FPS = 50.0
 
 
+def kernel_radius(sigma: float) -> int:
+    """Taps either side of the centre of :func:`gaussian_smooth`'s kernel (0: no smoothing)."""
+    return max(1, int(np.ceil(3 * sigma))) if sigma > 0 else 0
+
+
 def gaussian_smooth(x: np.ndarray, sigma: float) -> np.ndarray:
     """Smooth along axis 0 with a Gaussian of ``sigma`` samples (edges padded by repetition)."""
     if sigma <= 0:
         return x
-    radius = max(1, int(np.ceil(3 * sigma)))
+    radius = kernel_radius(sigma)
     taps = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
     taps /= taps.sum()
     padded = np.concatenate([np.repeat(x[:1], radius, 0), x, np.repeat(x[-1:], radius, 0)])
@@ -33,8 +38,7 @@ def smoothing_sigma(src_fps: float, fps: float) -> float:
 def source_reach(src_fps: float, fps: float) -> int:
     """How many source frames either side of its time a resampled frame depends on (the
     smoothing kernel's radius, plus one for the interpolation)."""
-    sigma = smoothing_sigma(src_fps, fps)
-    return (max(1, int(np.ceil(3 * sigma))) if sigma > 0 else 0) + 1
+    return kernel_radius(smoothing_sigma(src_fps, fps)) + 1
 
 
 def resampled_length(num_frames: int, src_fps: float, fps: float) -> int:

@@ -17,7 +17,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from ..robots.robot import Robot
-from ..task.motion_library import Clip, MotionLibrary
+from ..task.motion_library import Clip, MotionLibrary, piece_name
 from .filters import HumanCriteria, RobotCriteria, clean_human_motion, keep_segments, robot_frame_mask
 from .grounding import FootGeometry, ground_contact_fix, human_foot_clearance
 from .human import HumanMotion
@@ -107,7 +107,7 @@ class Retargeter:
                                          self.robot_criteria)
                 spans = keep_segments(fails, self.fps, self.robot_criteria.min_segment)
             for k, (a, b) in enumerate(spans):
-                name = piece.name if spans == [(0, piece.num_frames)] else f"{piece.name}#{k}"
+                name = piece.name if spans == [(0, piece.num_frames)] else piece_name(piece.name, k)
                 clip = Clip(name, self.fps, poses.dof_pos[a:b], root[a:b], quat[a:b])
                 out.append(RetargetedClip(clip, targets[a:b], keypoints, error[a:b]))
         return out

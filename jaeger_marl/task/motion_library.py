@@ -28,6 +28,17 @@ from ..math import quat_to_rpy
 from ..npz import open_npz
 
 REQUIRED = ("robot", "joint_names", "clip_names", "clip_lengths", "fps", "dof_pos", "root_pos", "root_quat")
+PIECE_MARK = "#"  # curation cuts a motion into pieces named <motion>#0, <motion>#1, ...
+
+
+def piece_name(motion: str, k: int) -> str:
+    """The name of piece ``k`` that curation cut from ``motion``."""
+    return f"{motion}{PIECE_MARK}{k}"
+
+
+def source_motion(clip: str) -> str:
+    """The motion a clip was cut from (the clip's own name if it is a whole motion)."""
+    return clip.split(PIECE_MARK, 1)[0]
 
 
 @dataclass(frozen=True)
@@ -175,7 +186,7 @@ class MotionLibrary:
         """(train, evaluation) libraries with a seeded, disjoint split of the source motions: the
         pieces curation cut from one capture (``name#0``, ``name#1``, ...) stay on one side, so no
         capture is both trained on and evaluated on."""
-        sources = [name.split("#", 1)[0] for name in self.names]
+        sources = [source_motion(name) for name in self.names]
         motions = list(dict.fromkeys(sources))
         if len(motions) < 2:
             raise ValueError("need clips of at least 2 source motions to hold some out")
