@@ -56,7 +56,7 @@ class HumanoidWbcParallelEnv(ParallelEnv):
         self._actions = np.zeros((1, r.num_dof))
         # (agent, its joints, its action shape); a contiguous joint group is a slice (no gather)
         self._action_layout = [(a, as_slice(self.groups[a]), self.action_spaces[a].shape) for a in AGENTS]
-        self._info_keys = (*(f"reward/{name}" for name in self.task.reward_terms), "diverged", "episode_step")
+        self._reward_keys = tuple(f"reward/{name}" for name in self.task.reward_terms)
         self._view = None  # a WorldRenderer or WorldViewer, made on first render()
 
     # The same space object on every call (PettingZoo's API test checks identity).
@@ -72,13 +72,15 @@ class HumanoidWbcParallelEnv(ParallelEnv):
         return self.task.sim.models[0]
 
     def _observations(self) -> dict[str, np.ndarray]:
-        return {agent: self.task.world_window(steps, 0) for agent, steps in self._history.items()}
+        window = self.task.world_window
+        return {"upper": window(self._history["upper"], 0), "lower": window(self._history["lower"], 0)}
 
     def _infos(self) -> dict[str, dict[str, float]]:
         """Each agent's own info dict: the reward terms, whether the world diverged, the step."""
         t = self.task
-        info = dict(zip(self._info_keys, (*t.world_reward_values(0), float(t.sim.diverged[0]),
-                                          float(t.steps[0]))))
+        info = dict(zip(self._reward_keys, t.world_reward_values(0)))
+        info["diverged"] = float(t.sim.diverged[0])
+        info["episode_step"] = float(t.steps[0])
         return {AGENTS[0]: info, AGENTS[1]: info.copy()}
 
     def reset(self, seed: Optional[int] = None, options: Optional[dict] = None):
@@ -99,7 +101,7 @@ class HumanoidWbcParallelEnv(ParallelEnv):
             raise ValueError(f"actions: missing action for agent {missing[0]!r}")
         for agent, joints, shape in self._action_layout:
             action = actions[agent]
-            if np.shape(action) != shape:
+            if getattr(action, "shape", None) != shape and np.shape(action) != shape:  # arrays first
                 raise ValueError(f"actions[{agent!r}]: expected shape {shape}, got {np.shape(action)}")
             self._actions[0, joints] = action
         t = self.task
@@ -110,7 +112,7 @@ class HumanoidWbcParallelEnv(ParallelEnv):
             if not bad:  # some other error: let it through as raised
                 raise
             raise ValueError(f"actions[{bad[0]!r}]: contains NaN or inf") from None
-        reward, term, trunc = float(t.reward[0]), bool(t.terminated[0]), bool(t.truncated[0])
+        reward, term, trunc = t.reward.item(0), t.terminated.item(0), t.truncated.item(0)
         obs, infos = self._observations(), self._infos()
         if term or trunc:
             self.agents = []

@@ -518,3 +518,37 @@ def test_imu_reads_the_state_the_step_ends_in(imu_pos):
         assert np.abs(sim.base_ang_vel).max() > 0.1  # moving: the check means something
     finally:
         sim.close()
+
+
+def test_step_readings_are_mujocos_own_record_of_the_step():
+    """Each world's step replayed with plain mj_step: the final state, the last substep's sole,
+    force and torque sensors (the force on the foot is the sensor's negation), the contact flags,
+    the joint accelerations over the step and the step count all match."""
+    sim = BatchSim(get_robot("h1"), 3, randomization=OFF, seed=0)
+    m, data, rng = sim.model, mujoco.MjData(sim.model), np.random.default_rng(4)
+    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    reading = {name: m.sensor(name) for name in ("left_sole_pos", "right_sole_vel", "right_foot_force")}
+    contacts_seen = set()
+    try:
+        for step in range(1, 31):
+            before = sim.physics_state.copy()
+            targets = random_targets(sim, rng)
+            sim.step(targets)
+            assert sim.episode_steps.tolist() == [step] * 3
+            for w in range(3):
+                mujoco.mj_setState(m, data, before[w], full)
+                data.ctrl[:] = targets[w]
+                for _ in range(sim.nsub):
+                    mujoco.mj_step(m, data)
+                np.testing.assert_allclose(sim.qpos[w], data.qpos, atol=1e-9)
+                sens = {k: data.sensordata[s.adr[0]:s.adr[0] + 3] for k, s in reading.items()}
+                np.testing.assert_allclose(sim.foot_pos[w, 0], sens["left_sole_pos"], atol=1e-9)
+                np.testing.assert_allclose(sim.foot_vel[w, 1], sens["right_sole_vel"], atol=1e-9)
+                np.testing.assert_allclose(sim.foot_force[w, 1], -sens["right_foot_force"], atol=1e-6)
+                assert sim.foot_contact[w, 1] == (-sens["right_foot_force"][2] > 1.0)
+                contacts_seen.add(bool(sim.foot_contact[w, 1]))
+                acc = (data.qvel[6:] - before[w, 1 + m.nq + 6:1 + m.nq + m.nv]) / sim.policy_dt
+                np.testing.assert_allclose(sim.joint_acc[w], acc, atol=1e-6)
+        assert contacts_seen == {True, False}  # both cases were checked
+    finally:
+        sim.close()

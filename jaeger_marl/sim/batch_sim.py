@@ -24,8 +24,9 @@ import mujoco.rollout
 import numpy as np
 
 from .. import snapshot
+from ..held import hold
 from ..robots.robot import Robot
-from .imu import velocimeter
+from . import kernels
 from .randomization import DYNAMICS_FIELDS, ModelRandomizer, Randomization
 from .scene import build_scene
 
@@ -87,7 +88,7 @@ class BatchSim:
         self._head = 0
         self.delay_substeps = np.zeros(n, dtype=np.int64)
         self._lag = np.zeros((n, self.nsub), dtype=np.int64)  # how many policy steps back
-        self._rows = np.zeros((n, self.nsub), dtype=np.int64)
+        self._expected_time = np.zeros(n)
         self._world = np.arange(n)
 
         self._push_every = (int(round(self.randomization.push_interval / self.policy_dt))
@@ -109,6 +110,7 @@ class BatchSim:
         self.base_com_offset = np.zeros((n, 3))
         self.kp_scale = np.ones((n, m.nu))
         self.kd_scale = np.ones((n, m.nu))
+        self._bind_kernel_arrays()
         self.reset()
 
     # ---------------------------------------------------------------------------------- layout
@@ -144,27 +146,30 @@ class BatchSim:
         sens = self._traj_sens[:, -1]  # the last substep's sensors
         # The gyro at the final state: the free joint's angular velocity is in the base frame.
         self.base_ang_vel = self.qvel[:, 3:6]
-        self.base_lin_vel = np.zeros((self.num_worlds, 3))  # the velocimeter's, see _read_sensors
-        self._imu_pos = m.site_pos[m.site("imu").id].copy()
-        feet = ("left", "right")
-        self._foot_pos_slices = [self._sensor(f"{f}_sole_pos") for f in feet]
-        self._foot_vel_slices = [self._sensor(f"{f}_sole_vel") for f in feet]
-        self._force_slices = [self._sensor(f"{f}_foot_force") for f in feet]
+        self.base_lin_vel = np.zeros((self.num_worlds, 3))  # the velocimeter's, see kernels.read_sensors
         self.foot_pos = np.zeros((self.num_worlds, 2, 3))
         self.foot_vel = np.zeros((self.num_worlds, 2, 3))
         torque = [self._sensor(f"{a}_torque") for a in self.robot.joint_names]
-        self._torque_slice = slice(torque[0].start, torque[-1].stop)
-        self.torque = sens[:, self._torque_slice]
+        self.torque = sens[:, torque[0].start:torque[-1].stop]
 
-    def _read_sensors(self) -> None:
-        velocimeter(self.base_quat, self.base_lin_vel_world, self.base_ang_vel, self._imu_pos,
-                    self.base_lin_vel)
-        sens = self._traj_sens[:, -1]
-        for k in range(2):
-            self.foot_pos[:, k] = sens[:, self._foot_pos_slices[k]]
-            self.foot_vel[:, k] = sens[:, self._foot_vel_slices[k]]
-            np.negative(sens[:, self._force_slices[k]], out=self.foot_force[:, k])
-        np.greater(self.foot_force[:, :, 2], CONTACT_THRESHOLD, out=self.foot_contact)
+    def _bind_kernel_arrays(self) -> None:
+        """The arrays :mod:`.kernels` works on, held once (rebuilt after unpickling)."""
+        m = self.model
+        feet = ("left", "right")
+        self._arrays = hold(kernels.SimArrays(
+            state=self._state, traj_state=self._traj_state, traj_sens=self._traj_sens,
+            control=self._control, target_history=self._history, lag=self._lag,
+            targets=self.targets, expected_time=self._expected_time,
+            episode_steps=self.episode_steps, joint_acc=self.joint_acc,
+            prev_joint_vel=self._prev_joint_vel, base_lin_vel=self.base_lin_vel,
+            foot_pos=self.foot_pos, foot_vel=self.foot_vel, foot_force=self.foot_force,
+            foot_contact=self.foot_contact, diverged=self.diverged,
+            imu_pos=m.site_pos[m.site("imu").id].copy(),
+            foot_pos_adr=np.array([self._sensor(f"{f}_sole_pos").start for f in feet]),
+            foot_vel_adr=np.array([self._sensor(f"{f}_sole_vel").start for f in feet]),
+            foot_force_adr=np.array([self._sensor(f"{f}_foot_force").start for f in feet]),
+            nq=m.nq, nv=m.nv, push_every=self._push_every, policy_dt=self.policy_dt, physics_dt=self.dt, max_speed=MAX_SPEED,
+            contact_threshold=CONTACT_THRESHOLD))
 
     # ----------------------------------------------------------------------------------- reset
     def default_qpos(self) -> np.ndarray:
@@ -206,7 +211,7 @@ class BatchSim:
         self.episode_steps[ids] = 0
         self._prev_joint_vel[ids] = self.joint_vel[ids]
         self.joint_acc[ids] = 0.0
-        self._read_sensors()
+        kernels.read_sensors(self._arrays)
         return ids
 
     def world_ids(self, worlds: Sequence[int] | np.ndarray) -> np.ndarray:
@@ -244,56 +249,28 @@ class BatchSim:
     def step(self, targets: np.ndarray) -> None:
         """Advance every world by one policy step towards joint position ``targets`` [N, dof] (rad)."""
         n, nu = self.num_worlds, self.model.nu
-        targets = self._checked(targets, (n, nu), "targets")
-        self._head = (self._head + 1) % self._depth
-        self._history[self._head * n:(self._head + 1) * n] = targets
-        self.targets[:] = targets
-        np.subtract(self._head, self._lag, out=self._rows)
-        np.remainder(self._rows, self._depth, out=self._rows)
-        self._rows *= n
-        self._rows += self._world[:, None]
-        np.take(self._history, self._rows, axis=0, out=self._control)
-        self._apply_pushes()
-
-        expected_time = self.time + self.policy_dt
+        targets = np.asarray(targets, dtype=np.float64)
+        if targets.shape != (n, nu):
+            raise ValueError(f"targets: expected shape {(n, nu)}, got {targets.shape}")
+        head = (self._head + 1) % self._depth
+        status = kernels.before_rollout(self._arrays, targets, head)
+        if status == kernels.NOT_FINITE:
+            raise ValueError("targets: contains NaN or inf")
+        self._head = head
+        if status == kernels.PUSH_DUE:
+            self._apply_pushes()
         self._pool.rollout(self.models, self._datas, self._state, self._control,
                            skip_checks=True, nstep=self.nsub, state=self._traj_state,
                            sensordata=self._traj_sens)
-        self._state[:] = self._traj_state[:, -1]
-        self.episode_steps += 1
-
-        np.subtract(self.joint_vel, self._prev_joint_vel, out=self.joint_acc)
-        self.joint_acc /= self.policy_dt
-        self._prev_joint_vel[:] = self.joint_vel
-        self._read_sensors()
-
-        self._flag_divergence(expected_time)
-        if self.diverged.any():
+        if kernels.after_rollout(self._arrays):
             self.reset(np.flatnonzero(self.diverged))
 
-    def _flag_divergence(self, expected_time: np.ndarray) -> None:
-        """Set :attr:`diverged` for worlds with non-finite state or sensors, runaway speed, or a
-        MuJoCo auto-reset (bad qacc). Whole-batch reductions first: the per-world masks are only
-        built when something is wrong, which keeps the common step cheap."""
-        with np.errstate(invalid="ignore", over="ignore"):
-            clock = np.abs(self.time - expected_time)
-            if (np.isfinite(self._state.sum()) and np.isfinite(self._traj_sens[:, -1].sum())
-                    and np.abs(self.qvel).max() <= MAX_SPEED and clock.max() <= 0.5 * self.dt):
-                self.diverged[:] = False
-                return
-            finite = np.isfinite(self._state).all(axis=1) & np.isfinite(self._traj_sens[:, -1]).all(axis=1)
-            runaway = np.abs(self.qvel).max(axis=1) > MAX_SPEED
-            auto_reset = clock > 0.5 * self.dt
-        np.logical_or(~finite, runaway | auto_reset, out=self.diverged)
-
     def _apply_pushes(self) -> None:
-        if not self._push_every:
-            return
+        """A horizontal kick of ``push_velocity`` in a random direction, every ``push_interval``."""
         due = np.flatnonzero((self.episode_steps > 0) & (self.episode_steps % self._push_every == 0))
-        if due.size:
-            angle = self.rng.uniform(0.0, 2 * np.pi, size=due.size)
-            self.qvel[due, 0] += self.randomization.push_velocity * np.cos(angle)
-            self.qvel[due, 1] += self.randomization.push_velocity * np.sin(angle)
+        angle = self.rng.uniform(0.0, 2 * np.pi, size=due.size)
+        self.qvel[due, 0] += self.randomization.push_velocity * np.cos(angle)
+        self.qvel[due, 1] += self.randomization.push_velocity * np.sin(angle)
 
     def state_dict(self) -> dict:
         """Everything needed to continue exactly from here (physics, delays, randomisation, RNG)."""
@@ -329,13 +306,14 @@ class BatchSim:
     # Pickling (SuperSuit's vector envs and subprocess workers copy envs that way): the thread pool
     # cannot be pickled, and the state views would come back as detached copies, so both are rebuilt.
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_pool": None}
+        return {**self.__dict__, "_pool": None, "_arrays": None}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._pool = self._new_pool()
         self._bind_views()
-        self._read_sensors()
+        self._bind_kernel_arrays()
+        kernels.read_sensors(self._arrays)
 
     def __repr__(self) -> str:
         return (f"BatchSim({self.robot.name!r}, num_worlds={self.num_worlds}, nthread={self.nthread}, "

@@ -31,6 +31,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .. import snapshot
+from ..held import hold
 from ..robots import Robot, get_robot
 from ..sim import BatchSim
 from . import kernels
@@ -138,6 +139,7 @@ class WbcTask:
         """``reward_terms`` (rows of the term values) and the kernels' arrays: views and buffers
         that are only ever updated in place. Rebuilt after unpickling, whose copies are detached."""
         sim, cfg, r, lib = self.sim, self.config, self.robot, self.library
+        self._flat_ring = self._ring.reshape(self.num_worlds, -1)  # a world's window: one slice
         self.reward_terms = {t.name: self._term_values[row] for t, row in zip(self.terms, self._active_rows)}
         simulator = {name: getattr(sim, name) for name in (
             "base_pos", "base_quat", "base_lin_vel_world", "base_lin_vel", "base_ang_vel", "joint_pos",
@@ -149,7 +151,7 @@ class WbcTask:
             "air_time_at_touchdown", "first_contact", "base_rpy", "projected_gravity",
             "base_lin_vel_heading", "step_obs", "state", "terminated", "truncated", "reward",
             "episode_return", "soft_range", "action_low", "action_high")}
-        self._arrays = kernels.hold(kernels.TaskArrays(
+        self._arrays = hold(kernels.TaskArrays(
             **simulator, **task,
             default_pose=r.default_pose, upper_idx=r.upper_idx, lower_idx=r.lower_idx,
             torque_soft_limit=cfg.soft_limit * r.torque_limit,
@@ -223,7 +225,8 @@ class WbcTask:
 
     def world_window(self, steps: int, world: int) -> np.ndarray:
         """A copy of one world's last ``steps`` per-step observations, flattened, oldest first."""
-        return self._ring[world, self._recent(steps)].flatten()
+        end = (self._slot + self.history + 1) * self.obs_dim
+        return self._flat_ring[world, end - steps * self.obs_dim:end].copy()
 
     @property
     def lower_obs(self) -> np.ndarray:
@@ -320,7 +323,7 @@ class WbcTask:
         self.sim.close()
 
     def __getstate__(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k not in ("_arrays", "reward_terms")}
+        return {k: v for k, v in self.__dict__.items() if k not in ("_arrays", "reward_terms", "_flat_ring")}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)  # the simulator has rebuilt its own views by now

@@ -5,9 +5,9 @@ elements. At one world (the PettingZoo env) that took about 2.5 times the physic
 step is a few calls, each one pass over the worlds with scalar arithmetic and no temporaries.
 
 Every kernel reads and writes the task's preallocated arrays in place. The arrays travel in one
-:class:`TaskArrays`, bound once when the task is built and held by a numba struct
-(:func:`hold`), so a call passes one pointer: unboxing its 80-odd fields on every call cost 13 µs,
-more than the work at one world. The task therefore never rebinds an array it has handed over.
+:class:`TaskArrays`, bound once when the task is built and held by reference
+(:func:`jaeger_marl.held.hold`), so a call passes one pointer. The task therefore never rebinds an
+array it has handed over.
 """
 
 from __future__ import annotations
@@ -16,9 +16,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, types
-from numba.experimental import structref
-from numba.extending import overload
+from numba import njit
 
 from .rewards import score
 
@@ -115,40 +113,6 @@ class TaskArrays(NamedTuple):
     clock_tolerance: float  # s
     air_time_target: float
     max_contact_force: float  # N
-
-
-@structref.register
-class _HolderType(types.StructRef):
-    def preprocess_fields(self, fields):
-        return tuple((name, types.unliteral(typ)) for name, typ in fields)
-
-
-class TaskArraysRef(structref.StructRefProxy):
-    """A :class:`TaskArrays` held by reference (what the kernels take)."""
-
-
-structref.define_boxing(_HolderType, TaskArraysRef)
-
-
-def _new_holder(arrays):  # typed by the overload below, so the constructor compiles to cache
-    raise NotImplementedError
-
-
-@overload(_new_holder)
-def _new_holder_impl(arrays):
-    holder_type = _HolderType([("arrays", arrays)])
-
-    def impl(arrays):
-        holder = structref.new(holder_type)
-        holder.arrays = arrays
-        return holder
-    return impl
-
-
-@njit(cache=True)
-def hold(arrays):
-    """A :class:`TaskArraysRef` of ``arrays``."""
-    return _new_holder(arrays)
 
 
 NOT_FINITE, NOTHING_DUE, COMMANDS_DUE = -1, 0, 1  # what prepare_step reports

@@ -1,0 +1,129 @@
+"""``BatchSim``'s work around the ``mujoco.rollout`` call, compiled with numba.
+
+Why compiled: in numpy, one step's bookkeeping (control delay, state copy, joint accelerations,
+sensors, divergence checks) was some forty calls on arrays of a few dozen elements. At one world
+that cost about 70 µs, as much as the physics of the step. Here it is two calls, each one pass
+over the worlds. The arrays travel in one :class:`SimArrays`, held by reference
+(:func:`jaeger_marl.held.hold`); the simulator updates them in place and never rebinds them.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from .imu import velocimeter
+
+
+class SimArrays(NamedTuple):
+    """Everything the kernels read or write; ``[N, ...]`` arrays are per world."""
+
+    state: np.ndarray  # [N, nstate] mjSTATE_FULLPHYSICS: time, qpos, qvel, ...
+    traj_state: np.ndarray  # [N, nsub, nstate] rollout's output
+    traj_sens: np.ndarray  # [N, nsub, nsensordata]
+    control: np.ndarray  # [N, nsub, nu] rollout's input
+    target_history: np.ndarray  # [depth * N, nu] ring of issued targets, row = slot * N + world
+    lag: np.ndarray  # [N, nsub] policy steps back each substep's target was issued
+    targets: np.ndarray  # [N, nu] the latest issued
+    expected_time: np.ndarray  # [N] each world's clock after this step
+    episode_steps: np.ndarray  # [N]
+    joint_acc: np.ndarray  # [N, dof]
+    prev_joint_vel: np.ndarray  # [N, dof]
+    base_lin_vel: np.ndarray  # [N, 3] velocimeter, base frame
+    foot_pos: np.ndarray  # [N, 2, 3]
+    foot_vel: np.ndarray  # [N, 2, 3]
+    foot_force: np.ndarray  # [N, 2, 3] force on the foot, world frame
+    foot_contact: np.ndarray  # [N, 2]
+    diverged: np.ndarray  # [N]
+    imu_pos: np.ndarray  # [3] the IMU site in the base frame
+    foot_pos_adr: np.ndarray  # [2] sensordata address of each sole's position (3 values)
+    foot_vel_adr: np.ndarray  # [2]
+    foot_force_adr: np.ndarray  # [2] the force the foot exerts (negated into foot_force)
+    nq: int
+    nv: int
+    push_every: int  # policy steps between pushes, 0 for none
+    policy_dt: float
+    physics_dt: float
+    max_speed: float  # m/s or rad/s beyond which a world has diverged
+    contact_threshold: float  # N of vertical force for a foot contact
+
+
+NOT_FINITE, NO_PUSH, PUSH_DUE = -1, 0, 1  # what before_rollout reports
+
+
+@njit(cache=True)
+def before_rollout(holder, requested, head):
+    """Issue ``requested`` [N, nu] as the targets in ring slot ``head`` and build the rollout's
+    control: substep j of world w applies the target issued ``lag[w, j]`` policy steps ago.
+
+    Returns NOT_FINITE, changing nothing, if any requested value is not finite; otherwise
+    PUSH_DUE if some world is due a push this step, else NO_PUSH.
+    """
+    s = holder.arrays
+    n, nu = requested.shape
+    for w in range(n):
+        for j in range(nu):
+            if not math.isfinite(requested[w, j]):
+                return NOT_FINITE
+    depth = s.target_history.shape[0] // n
+    push = False
+    for w in range(n):
+        s.target_history[head * n + w] = requested[w]
+        s.targets[w] = requested[w]
+        for sub in range(s.lag.shape[1]):
+            s.control[w, sub] = s.target_history[((head - s.lag[w, sub]) % depth) * n + w]
+        s.expected_time[w] = s.state[w, 0] + s.policy_dt
+        push |= s.push_every > 0 and s.episode_steps[w] > 0 and s.episode_steps[w] % s.push_every == 0
+    return PUSH_DUE if push else NO_PUSH
+
+
+@njit(cache=True)
+def after_rollout(holder):
+    """Take the rollout's final state, derive joint accelerations and sensors, flag divergence
+    (non-finite state or sensors, runaway speed, or MuJoCo's bad-qacc auto-reset, which restarts
+    the world's clock). Returns whether any world diverged."""
+    s = holder.arrays
+    v0 = 1 + s.nq
+    dof = s.joint_acc.shape[1]
+    any_diverged = False
+    for w in range(s.state.shape[0]):
+        s.state[w] = s.traj_state[w, -1]
+        s.episode_steps[w] += 1
+        for j in range(dof):
+            vel = s.state[w, v0 + 6 + j]
+            s.joint_acc[w, j] = (vel - s.prev_joint_vel[w, j]) / s.policy_dt
+            s.prev_joint_vel[w, j] = vel
+        finite = True
+        for x in s.state[w]:
+            finite &= math.isfinite(x)
+        for x in s.traj_sens[w, -1]:
+            finite &= math.isfinite(x)
+        runaway = False
+        for x in s.state[w, v0:v0 + s.nv]:
+            runaway |= abs(x) > s.max_speed
+        clock_restarted = abs(s.state[w, 0] - s.expected_time[w]) > 0.5 * s.physics_dt
+        s.diverged[w] = not finite or runaway or clock_restarted
+        any_diverged |= s.diverged[w]
+    read_sensors(holder)
+    return any_diverged
+
+
+@njit(cache=True)
+def read_sensors(holder):
+    """The IMU's velocimeter at the final state; the soles and foot forces from the last substep's
+    record; foot contact from the vertical force."""
+    s = holder.arrays
+    qpos = s.state[:, 1:1 + s.nq]
+    qvel = s.state[:, 1 + s.nq:1 + s.nq + s.nv]
+    velocimeter(qpos[:, 3:7], qvel[:, 0:3], qvel[:, 3:6], s.imu_pos, s.base_lin_vel)
+    for w in range(s.state.shape[0]):
+        sens = s.traj_sens[w, -1]
+        for foot in range(2):
+            for i in range(3):
+                s.foot_pos[w, foot, i] = sens[s.foot_pos_adr[foot] + i]
+                s.foot_vel[w, foot, i] = sens[s.foot_vel_adr[foot] + i]
+                s.foot_force[w, foot, i] = -sens[s.foot_force_adr[foot] + i]
+            s.foot_contact[w, foot] = s.foot_force[w, foot, 2] > s.contact_threshold
