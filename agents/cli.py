@@ -159,15 +159,24 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+FFMPEG_SUFFIXES = (".mp4", ".mkv", ".mov", ".avi", ".webm")  # what imageio writes through ffmpeg
+
+
 def _play(args: argparse.Namespace) -> int:
     import imageio.v2 as imageio
     import torch
     from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+    from jaeger_marl.atomic import atomic_path
     from jaeger_marl.sim.render import WorldRenderer
 
     from .trainer import make_env
 
+    out = Path(args.video)
+    # ffmpeg's H.264 frames have even sides; imageio would otherwise stretch them to multiples of 16
+    encode = {"macro_block_size": 1} if out.suffix.lower() in FFMPEG_SUFFIXES else {}
+    if encode and (args.width % 2 or args.height % 2):
+        raise ValueError(f"--width/--height: a {out.suffix} video needs even sides, got {args.width}x{args.height}")
     cfg, actor = load_policy(args.checkpoint)
     cfg.task["episode_length_s"] = args.seconds
     env = make_env(cfg, num_worlds=1, seed=args.seed)
@@ -184,9 +193,8 @@ def _play(args: argparse.Namespace) -> int:
             td = step_mdp(td)
     renderer.close()
     env.close()
-    out = Path(args.video)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    imageio.mimsave(out, frames, fps=round(1.0 / task.dt))
+    with atomic_path(out) as tmp:  # an interrupted encode leaves no truncated video
+        imageio.mimsave(tmp, frames, fps=round(1.0 / task.dt), **encode)
     print(f"wrote {len(frames)} frames ({len(frames) * task.dt:.1f} s) to {out}"
           f"{' (the robot fell)' if task.terminated[0] else ''}")
     return 0

@@ -28,7 +28,8 @@ class StatelessHook(TrainerHookBase):
 class TorchThreads(StatelessHook):
     """Torch on ``collect`` threads while the env steps and on ``update`` threads (0 = every
     usable core) for the PPO update: during collection torch's spinning OpenMP workers would
-    compete with MuJoCo's pool, while during the update the physics is idle and its cores are free."""
+    compete with MuJoCo's pool, while during the update the physics is idle and its cores are free.
+    :meth:`restore` gives the process back the count it had before (the run's ``close``)."""
 
     def __init__(self, collect: int, update: int):
         if collect < 1:
@@ -37,12 +38,16 @@ class TorchThreads(StatelessHook):
             raise ValueError(f"run.update_threads must be >= 0 (0 = every usable core), got {update}")
         self.collect = collect
         self.update = update or len(os.sched_getaffinity(0))
+        self.previous = torch.get_num_threads()
 
     def for_update(self) -> None:
         torch.set_num_threads(self.update)
 
     def for_collection(self) -> None:
         torch.set_num_threads(self.collect)
+
+    def restore(self) -> None:
+        torch.set_num_threads(self.previous)
 
     def register(self, trainer, name: str = "torch_threads"):
         self.for_collection()

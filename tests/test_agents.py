@@ -196,13 +196,19 @@ def test_loss_decreases_on_a_fixed_batch():
 # ------------------------------------------------------------------------------- trainer
 def test_two_iteration_training_run(tmp_path):
     cfg = tiny_config("run.total_frames=128", "run.torch_threads=1", "run.update_threads=2")
-    run = MappoRun(cfg, tmp_path / "run", progress_bar=False)
-    before = {k: v.clone() for k, v in run.policy.actors["lower"].state_dict().items()}
-    threads = {"collect": set(), "update": set()}  # torch's thread count seen in each phase
-    run.trainer.register_op("batch_process", lambda b: threads["collect"].add(torch.get_num_threads()) or b)
-    run.trainer.register_op("post_optim", lambda: threads["update"].add(torch.get_num_threads()))
-    run.train()
-    run.close()
+    process_threads = torch.get_num_threads()
+    torch.set_num_threads(3)
+    try:
+        run = MappoRun(cfg, tmp_path / "run", progress_bar=False)
+        before = {k: v.clone() for k, v in run.policy.actors["lower"].state_dict().items()}
+        threads = {"collect": set(), "update": set()}  # torch's thread count seen in each phase
+        run.trainer.register_op("batch_process", lambda b: threads["collect"].add(torch.get_num_threads()) or b)
+        run.trainer.register_op("post_optim", lambda: threads["update"].add(torch.get_num_threads()))
+        run.train()
+        run.close()
+        assert torch.get_num_threads() == 3  # the run gives the process its thread count back
+    finally:
+        torch.set_num_threads(process_threads)
     assert threads == {"collect": {1}, "update": {2}}
     assert run.trainer.collected_frames == 128
     after = run.policy.actors["lower"].state_dict()
@@ -461,7 +467,14 @@ def test_cli_train_eval_play(tmp_path, capsys):
     video = tmp_path / "play.mp4"
     assert main(["play", ckpt, "--video", str(video), "--seconds", "0.3", "--width", "160",
                  "--height", "120"]) == 0
-    assert video.stat().st_size > 1000
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(video)
+    assert len(frames) == 15 and frames[0].shape == (120, 160, 3)  # 0.3 s at 50 Hz, the size asked
+    assert np.abs(frames[-1].astype(int) - frames[0]).mean() > 0.5  # the robot moved on screen
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["play.mp4", "run"]  # no temporary left
+    assert main(["play", ckpt, "--video", str(tmp_path / "odd.mp4"), "--width", "161"]) == 2
+    assert "even sides" in capsys.readouterr().err and not (tmp_path / "odd.mp4").exists()
     assert main(["eval", str(tmp_path / "missing.pt")]) == 2
 
 
