@@ -54,6 +54,7 @@ from provenance import git_revision
 HERE = Path(__file__).resolve().parent
 HELD_OUT_SEED = 10_000  # the shipped MLPs were trained on procedural seeds 0..239
 SMOOTH_FRAMES = 2000  # the paper's smoothness sequence length
+NETWORK_CHUNK = 1024  # batched rows: 4096 ran 10 % slower here, its activations spilling out of L2
 TARGETS = {"mlp_us": 50.0, "mlp_fps": 1e6, "error_ratio": 1.05, "smooth_ratio": 2.0}
 
 
@@ -136,14 +137,14 @@ def mlp_timings(robot, mlp: MLPRetargeter, motion) -> dict:
     features = pose_features(fit.targets(motion), kps)
     batch = np.tile(features, (max(1, 65536 // len(features)) + 1, 1))[:65536].astype(np.float32)
     w = [torch.as_tensor(a) for a in mlp.weights]
-    act = torch.nn.functional.silu if mlp.activation == "silu" else torch.relu
+    act = torch.nn.functional.silu if mlp.activation == "silu" else torch.nn.functional.relu
     x = torch.as_tensor((batch - mlp.in_mean) / mlp.in_std)
 
-    def net():
+    def net():  # chunks whose activations (1024 x 128 floats, 512 KB) stay in a core's L2 cache
         with torch.inference_mode():
-            for chunk in x.split(4096):
-                h = act(torch.addmm(w[1], chunk, w[0].T))
-                h = act(torch.addmm(w[3], h, w[2].T))
+            for chunk in x.split(NETWORK_CHUNK):
+                h = act(torch.addmm(w[1], chunk, w[0].T), inplace=True)
+                h = act(torch.addmm(w[3], h, w[2].T), inplace=True)
                 torch.addmm(w[5], h, w[4].T)
 
     network = len(batch) / best_of(net, 5)
@@ -293,7 +294,7 @@ def main(argv=None) -> int:
              f"one frame solved from scratch, mean of {args.ik_timing_frames} frames",
              "- MLP per frame: `StreamingRetargeter` (numpy, raw human joints -> joint angles incl. the stage-1 "
              "map and heading normalisation), best of 5 passes over 2000 frames; batched: the network "
-             "alone in torch float32, chunks of 4096, one thread",
+             f"alone in torch float32, chunks of {NETWORK_CHUNK}, activations in place, one thread",
              "- error: mean keypoint distance (m) to the stage-1-scaled human targets after the ground-contact "
              "fix; no curation filter; data at 50 Hz", ""]
     results = {}

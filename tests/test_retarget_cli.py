@@ -10,8 +10,10 @@ import pytest
 
 from jaeger_marl.cli import main
 from jaeger_marl.envs import humanoid_wbc_v0
-from jaeger_marl.motion.mlp import MLPRetargeter
-from jaeger_marl.motion.sources.joint_npz import save_joint_npz
+from jaeger_marl.robots import get_robot
+from jaeger_marl.motion.mlp import MLPRetargeter, load_default
+from jaeger_marl.motion.retarget import Retargeter
+from jaeger_marl.motion.sources.joint_npz import load_joint_npz, save_joint_npz
 from jaeger_marl.motion.sources.procedural import procedural_motion
 from jaeger_marl.task.motion_library import MotionLibrary
 from motion_fixtures import one_torch_thread  # noqa: F401  (autouse fixture)
@@ -47,6 +49,15 @@ def test_retarget_mlp_works_out_of_the_box(tmp_path, motion_file):
                  "--seed", "3", "--clip-seconds", "2", "--out", str(out)]) == 0
     library = MotionLibrary.load(out)
     assert library.robot == "h1_2" and library.names == ("carry", procedural_motion(2.0, seed=3).name)
+    # the clip is the shipped MLP's retargeting of the file, as the Python API gives it
+    robot = get_robot("h1_2")
+    (expected,) = Retargeter(robot, load_default("h1_2")).retarget(load_joint_npz(motion_file))
+    carry = slice(library.start[0], library.start[0] + library.length[0])
+    np.testing.assert_allclose(library.dof_pos[carry], expected.clip.dof_pos, atol=1e-6)
+    np.testing.assert_allclose(library.root_pos[carry], expected.clip.root_pos, atol=1e-6)
+    low, high = robot.joint_range[:, 0], robot.joint_range[:, 1]
+    assert ((library.dof_pos >= low) & (library.dof_pos <= high)).all()  # exactly, not to float32
+    assert expected.keypoint_error.mean() < 0.06  # a pose that fits the human, not just any pose
 
 
 def test_retarget_with_a_joint_mapping(tmp_path, motion_file):

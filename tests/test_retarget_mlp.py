@@ -50,8 +50,10 @@ def test_weights_round_trip(tmp_path, tiny, motion):
     assert back.info["note"] == "test" and back.info["frames"] == 2 * len(feats)  # with the mirror images
     assert back.keypoint_names == tuple(k.name for k in fit.keypoints)
     lo, hi = get_robot("h1").joint_range.T
+    np.testing.assert_array_equal(back.joint_lower, lo)  # the robot's limits exactly, not float32's
+    np.testing.assert_array_equal(back.joint_upper, hi)
     dof, root = back.predict(feats)
-    assert ((dof >= lo - 1e-6) & (dof <= hi + 1e-6)).all() and root.shape == (len(feats), 6)
+    assert ((dof >= lo) & (dof <= hi)).all() and root.shape == (len(feats), 6)
 
 
 def test_save_is_atomic(tmp_path, tiny, monkeypatch):
@@ -236,6 +238,8 @@ def test_shipped_default_weights(name, motion):
     mlp = load_default(name)
     mlp.check_robot(robot)
     assert mlp.info["command"].startswith("jaeger-marl train-retargeter") and f"--robot {name}" in mlp.info["command"]
+    np.testing.assert_array_equal(mlp.joint_lower, robot.joint_range[:, 0])
+    np.testing.assert_array_equal(mlp.joint_upper, robot.joint_range[:, 1])
     (clip,) = Retargeter(robot, mlp).retarget(motion)
     assert clip.keypoint_error.mean() < 0.06  # held-out seed; the IK teacher gets ~0.02-0.03
     with pytest.raises(ValueError, match="h1"):

@@ -31,8 +31,8 @@ from .rotations import orthonormal_frame
 ACTIVATIONS = ("silu", "relu")
 ROOT_DIM = 6
 OFFSET_DIM = 3  # optional root offset outputs, after the 6D root (files without it still load)
-_ARRAYS = ("w0", "b0", "w1", "b1", "w2", "b2", "in_mean", "in_std", "out_mean", "out_std",
-           "joint_lower", "joint_upper")
+LIMIT_ARRAYS = ("joint_lower", "joint_upper")
+_ARRAYS = ("w0", "b0", "w1", "b1", "w2", "b2", "in_mean", "in_std", "out_mean", "out_std", *LIMIT_ARRAYS)
 
 
 def activation(name: str, x: np.ndarray) -> np.ndarray:
@@ -134,7 +134,9 @@ class MLPRetargeter:
         """Write atomically (temp file + rename): a crash never leaves a half-written file."""
         arrays = dict(zip(_ARRAYS, (*self.weights, self.in_mean, self.in_std, self.out_mean,
                                     self.out_std, self.joint_lower, self.joint_upper)))
-        arrays = {k: np.asarray(v, dtype=np.float32) for k, v in arrays.items()}
+        # the network in float32; the limits exactly as the robot's, so clipped angles stay inside them
+        arrays = {k: np.asarray(v, dtype=np.float64 if k in LIMIT_ARRAYS else np.float32)
+                  for k, v in arrays.items()}
         with atomic_write(path) as f:
             np.savez_compressed(f, robot=np.array(self.robot), joint_names=np.array(self.joint_names),
                                 keypoint_names=np.array(self.keypoint_names),

@@ -218,7 +218,7 @@ def train_mlp(robot: Robot, pairs: TrainingPairs, config: TrainConfig = TrainCon
     f32 = lambda a: np.asarray(a, dtype=np.float32)
     return MLPRetargeter(robot.name, tuple(robot.joint_names), tuple(k.name for k in keypoints),
                          config.activation, weights, f32(in_mean), f32(in_std), f32(out_mean),
-                         f32(out_std), f32(robot.joint_range[:, 0]), f32(robot.joint_range[:, 1]), meta)
+                         f32(out_std), robot.joint_range[:, 0].copy(), robot.joint_range[:, 1].copy(), meta)
 
 
 # Pairs keep poses the robot could not balance in (deep bends, lying): retargeting itself need
