@@ -13,7 +13,7 @@ from jaeger_marl.motion.ik import KeypointModel
 from jaeger_marl.motion.keypoints import robot_keypoints, usable_keypoints
 from jaeger_marl.motion.poses import MjPoser
 from jaeger_marl.motion.rotations import (euler_to_matrix, matrix_to_euler, matrix_to_quat,
-                                          quat_to_matrix)
+                                          orthonormal_frame, quat_to_matrix)
 from jaeger_marl.motion.scaling import fit_skeleton, robot_rest_keypoints
 from jaeger_marl.robots import get_robot
 from motion_fixtures import one_torch_thread  # noqa: F401  (autouse fixture)
@@ -87,6 +87,25 @@ def test_rotation_helpers_round_trip():
     np.testing.assert_allclose(matrix_to_quat(quat_to_matrix(quat)), quat, atol=1e-9)
     rot = torch.tensor(quat_to_matrix(quat))
     np.testing.assert_allclose(rotation_6d_to_matrix(matrix_to_rotation_6d(rot)).numpy(), rot.numpy(), atol=1e-9)
+
+
+@pytest.mark.parametrize("axes", ["zx", "xy", "yz"])
+def test_orthonormal_frame_is_a_rotation_even_for_degenerate_directions(axes):
+    rng = np.random.default_rng(1)
+    primary, hint = rng.normal(size=(6, 3)), rng.normal(size=(6, 3))
+    hint[1] = 2.5 * primary[1]  # a straight limb: the hint along the primary
+    hint[2] = 0.0
+    primary[3] = 0.0  # a dropout: both points at one place
+    primary[4], hint[4] = [0.0, 0.0, 1e-3], [0.0, 0.0, -1.0]  # short, and antiparallel
+    frames = orthonormal_frame(primary, hint, axes)
+    i, j = "xyz".index(axes[0]), "xyz".index(axes[1])
+    np.testing.assert_allclose(frames.swapaxes(-1, -2) @ frames, np.broadcast_to(np.eye(3), frames.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(frames), 1.0, atol=1e-12)
+    for k in (0, 1, 2, 4, 5):  # the first axis along the primary wherever it has a direction
+        np.testing.assert_allclose(frames[k, :, i], primary[k] / np.linalg.norm(primary[k]), atol=1e-12)
+    np.testing.assert_array_equal(frames[3, :, i], np.eye(3)[i])
+    for k in (0, 5):  # the second axis in the plane of the two, on the hint's side
+        assert frames[k, :, j] @ hint[k] > 0 and abs(np.cross(primary[k], hint[k]) @ frames[k, :, j]) < 1e-12
 
 
 @pytest.mark.parametrize("name", ["h1", "h1_2"])

@@ -84,17 +84,27 @@ def orthonormal_frame(primary: np.ndarray, hint: np.ndarray, axes: str = "zx") -
     """(..., 3, 3) right-handed frames (columns = axes x, y, z) built from two directions.
 
     ``axes[0]`` points exactly along ``primary``; ``axes[1]`` is the part of ``hint`` orthogonal
-    to it; the third axis completes the frame.
+    to it; the third axis completes the frame. Degenerate input still gives a rotation: a zero
+    ``primary`` stands for the world's ``axes[0]``, and a ``hint`` along it (a straight limb) or
+    zero for some direction orthogonal to it.
     """
     i, j = (AXES.index(a) for a in axes)
-    a = primary / np.linalg.norm(primary, axis=-1, keepdims=True)
+    a = _unit(primary, np.eye(3)[i])
     b = hint - np.sum(hint * a, axis=-1, keepdims=True) * a
-    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
+    least_aligned = np.eye(3)[np.argmin(np.abs(a), axis=-1)]  # never parallel to a
+    b = _unit(b, _unit(np.cross(a, least_aligned), None))
     cols = [None, None, None]
     cols[i], cols[j] = a, b
     k = 3 - i - j
     cols[k] = np.cross(cols[(k + 1) % 3], cols[(k + 2) % 3])
     return np.stack(cols, axis=-1)
+
+
+def _unit(v: np.ndarray, fallback: np.ndarray | None, eps: float = 1e-9) -> np.ndarray:
+    """``v`` normalised along its last axis; ``fallback`` where its norm is below ``eps``."""
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    unit = v / np.maximum(norm, eps)
+    return unit if fallback is None else np.where(norm > eps, unit, fallback)
 
 
 def yaw_of(vec_xy: np.ndarray) -> np.ndarray:
