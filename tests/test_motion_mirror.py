@@ -48,6 +48,20 @@ def test_partner_names_and_asymmetry_are_errors():
         joint_mirror(robot, tuple(kps))
 
 
+def test_asymmetric_joint_limits_are_an_error():
+    robot = get_robot("h1")
+
+    def spec_with_a_wider_left_hip_yaw():
+        spec = robot.spec()
+        low, high = spec.joint("left_hip_yaw").range
+        spec.joint("left_hip_yaw").range = [low - 0.1, high]
+        return spec
+
+    lopsided = dataclasses.replace(robot, spec_factory=spec_with_a_wider_left_hip_yaw)
+    with pytest.raises(ValueError, match="limits of 'left_hip_yaw' .* not those of 'right_hip_yaw' mirrored"):
+        joint_mirror(lopsided, robot_keypoints(robot))
+
+
 def test_mirror_images_of_pairs():
     robot = get_robot("h1")
     kps = robot_keypoints(robot)

@@ -48,7 +48,8 @@ def joint_mirror(robot: Robot, keypoints: tuple[Keypoint, ...]) -> tuple[np.ndar
 
     Each joint is turned by a small angle at the zero pose; the mirror image of the resulting
     keypoints must be what turning its partner by +/- that angle gives. ValueError if neither
-    sign reproduces it (the robot or the keypoints are not mirror-symmetric).
+    sign reproduces it (the robot or the keypoints are not mirror-symmetric), or if a joint's
+    limits are not its partner's mirrored (a mirrored pose could then leave them).
     """
     poser, n = MjPoser(robot), robot.num_dof
     partner = partner_index(robot.joint_names)
@@ -67,4 +68,9 @@ def joint_mirror(robot: Robot, keypoints: tuple[Keypoint, ...]) -> tuple[np.ndar
         else:
             raise ValueError(f"{robot.name}: joint {robot.joint_names[j]!r} has no mirror image in "
                              f"{robot.joint_names[partner[j]]!r}; the robot is not mirror-symmetric")
+    low, high = robot.joint_range.T
+    mirrored = np.where(sign[:, None] > 0, robot.joint_range[partner], -robot.joint_range[partner][:, ::-1])
+    for j in np.flatnonzero(~np.isclose(mirrored, robot.joint_range, rtol=0.0, atol=1e-9).all(axis=1)):
+        raise ValueError(f"{robot.name}: the limits of {robot.joint_names[j]!r} [{low[j]}, {high[j]}] are not "
+                         f"those of {robot.joint_names[partner[j]]!r} mirrored ({mirrored[j].tolist()})")
     return partner, sign
