@@ -6,10 +6,8 @@ from __future__ import annotations
 import json
 import os
 from collections import Counter
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -228,36 +226,37 @@ def _final_params(run_dir: Path) -> dict:
 
 
 TRAIN_SCRIPT = """
-import sys
+import os, sys
 from jaeger_marl.agents.config import load_config
 from jaeger_marl.agents.trainer import MappoRun
 cfg = load_config("quick", sys.argv[2:], recipe="jaeger")  # crosses all three stages
 from pathlib import Path
 resume = (Path(sys.argv[1]) / "checkpoints" / "last.pt").exists()
 run = MappoRun(cfg, sys.argv[1], progress_bar=False, resume=resume)
+die_at = int(os.environ.get("DIE_AT_FRAMES", "0"))
+if die_at:  # dies like a kill (no cleanup) once this batch is trained and logged
+    run.trainer.register_op("post_steps_log",
+                            lambda batch: os._exit(137) if run.trainer.collected_frames >= die_at else None)
 run.train()
 run.close()
 """
 
 
 def test_killed_run_resumes_to_the_same_result(tmp_path):
-    args = [*TINY, "run.total_frames=640", "run.checkpoint_every_frames=64"]
+    args = [*TINY, "run.total_frames=640", "run.checkpoint_every_frames=128"]
     script = tmp_path / "train.py"
     script.write_text(TRAIN_SCRIPT)
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     subprocess.run([sys.executable, str(script), str(tmp_path / "full"), *args], check=True, env=env,
                    capture_output=True)
 
-    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path / "cut"), *args], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # killed between two checkpoints: the last is at 256 frames, the rows of 320 are logged
+    died = subprocess.run([sys.executable, str(script), str(tmp_path / "cut"), *args],
+                          env={**env, "DIE_AT_FRAMES": "320"}, capture_output=True)
+    assert died.returncode == 137
     ckpt = tmp_path / "cut" / "checkpoints" / "last.pt"
-    deadline = time.time() + 120
-    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    cut_at = torch.load(ckpt, weights_only=False)["trainer"]["collected_frames"]
-    assert 0 < cut_at < 640, "the run must be killed mid-way for this test to mean anything"
+    assert torch.load(ckpt, weights_only=False)["trainer"]["collected_frames"] == 256
+    assert any(line.startswith("320,") for line in (tmp_path / "cut" / "metrics.csv").read_text().splitlines())
     subprocess.run([sys.executable, str(script), str(tmp_path / "cut"), *args], check=True, env=env,
                    capture_output=True)
 
