@@ -231,6 +231,14 @@ def test_rsl_rl_recipe_trains_and_evaluates_through_the_cli(tmp_path, capsys):
     rows = json.loads((run_dir / "eval.json").read_text())
     assert set(rows) == {"trained", "zero-action"} and 0.0 <= rows["trained"]["survival"] <= 1.0
     assert (run_dir / "policy.pt").is_file()
+    # it learned: two iterations of 64 frames, each a full set of PPO updates that moved the actor
+    from jaeger_marl.agents.rsl_rl_baseline import train_config
+
+    algorithm = train_config(tiny("rsl_rl", "run.total_frames=128"))["algorithm"]
+    first, last = (torch.load(run_dir / "rsl_rl" / f"model_{i}.pt", weights_only=False) for i in (0, 1))
+    updates = {int(state["step"]) for state in last["optimizer_state_dict"]["state"].values()}
+    assert last["iter"] == 1 and updates == {2 * algorithm["num_learning_epochs"] * algorithm["num_mini_batches"]}
+    assert any(not torch.equal(first["actor_state_dict"][k], v) for k, v in last["actor_state_dict"].items())
     assert main(["eval", str(run_dir / "policy.pt"), "--episodes", "2", "--seconds", "0.2"]) == 0
     assert "| trained |" in capsys.readouterr().out
     assert main(args) == 2  # never overwrites a finished run
