@@ -54,6 +54,17 @@ class SimArrays(NamedTuple):
 NOT_FINITE, NO_PUSH, PUSH_DUE = -1, 0, 1  # what before_rollout reports
 
 
+@njit(cache=True, inline="always")
+def all_finite(values):
+    """Whether every element of the 2-D array ``values`` is finite (checked before any write,
+    so that a rejected call changes nothing)."""
+    for row in values:
+        for x in row:
+            if not math.isfinite(x):
+                return False
+    return True
+
+
 @njit(cache=True)
 def before_rollout(holder, requested, head):
     """Issue ``requested`` [N, nu] as the targets in ring slot ``head`` and build the rollout's
@@ -63,11 +74,9 @@ def before_rollout(holder, requested, head):
     PUSH_DUE if some world is due a push this step, else NO_PUSH.
     """
     s = holder.arrays
-    n, nu = requested.shape
-    for w in range(n):
-        for j in range(nu):
-            if not math.isfinite(requested[w, j]):
-                return NOT_FINITE
+    if not all_finite(requested):
+        return NOT_FINITE
+    n = requested.shape[0]
     depth = s.target_history.shape[0] // n
     push = False
     for w in range(n):

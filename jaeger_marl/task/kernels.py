@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from ..sim.kernels import all_finite
 from .rewards import score
 
 
@@ -133,11 +134,9 @@ def prepare_step(holder, requested, hold_upper):
     COMMANDS_DUE if any world is flagged, else NOTHING_DUE.
     """
     t = holder.arrays
+    if not all_finite(requested):
+        return NOT_FINITE
     n, d = requested.shape
-    for w in range(n):
-        for j in range(d):
-            if not math.isfinite(requested[w, j]):
-                return NOT_FINITE
     flagged = False
     for w in range(n):
         for j in range(d):
