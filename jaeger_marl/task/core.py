@@ -225,8 +225,8 @@ class WbcTask:
 
     def world_window(self, steps: int, world: int) -> np.ndarray:
         """A copy of one world's last ``steps`` per-step observations, flattened, oldest first."""
-        end = (self._slot + self.history + 1) * self.obs_dim
-        return self._flat_ring[world, end - steps * self.obs_dim:end].copy()
+        slots, d = self._recent(steps), self.obs_dim
+        return self._flat_ring[world, slots.start * d:slots.stop * d].copy()
 
     @property
     def lower_obs(self) -> np.ndarray:
