@@ -159,7 +159,7 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-FFMPEG_SUFFIXES = (".mp4", ".mkv", ".mov", ".avi", ".webm")  # what imageio writes through ffmpeg
+FFMPEG_SUFFIXES = (".mp4", ".mkv", ".mov", ".avi", ".webm", ".mpeg", ".mpg", ".wmv")  # imageio's ffmpeg formats
 
 
 def _play(args: argparse.Namespace) -> int:

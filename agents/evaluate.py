@@ -25,6 +25,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 from jaeger_marl.math import quat_to_rpy, wrap_angle
 
 from .config import TrainConfig
+from .threads import torch_threads
 
 ROOT_METRICS = ("E_root_lin_vel", "E_root_ang_vel", "E_upper_j")
 POSE_METRICS = ("E_root_vel", "E_root_height", "E_root_r", "E_root_p", "E_root_y", "E_upper_j", "E_lower_j")
@@ -60,7 +61,13 @@ def evaluate(cfg: TrainConfig, actor: Optional[Callable[[TensorDictBase], Tensor
     eval_cfg.task["episode_length_s"] = seconds
     if eval_cfg.task.get("clips") == "train":  # the paper's protocol: clips held out from training
         eval_cfg.task["clips"] = "eval"
-    env = make_env(eval_cfg, num_worlds=episodes, seed=seed)
+    with torch_threads(cfg.run.torch_threads):  # as in collection: torch's threads off MuJoCo's cores
+        return _rollout_metrics(make_env(eval_cfg, num_worlds=episodes, seed=seed), actor, episodes)
+
+
+def _rollout_metrics(env, actor, episodes: int) -> dict[str, float]:
+    """One deterministic episode in each of ``env``'s worlds, scored as :func:`evaluate` says;
+    closes ``env``."""
     task = env.base_env.task
     names = ROOT_METRICS if task.config.mode == "root" else POSE_METRICS
     sums = {k: np.zeros(episodes) for k in names}

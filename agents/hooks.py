@@ -29,7 +29,8 @@ class TorchThreads(StatelessHook):
     """Torch on ``collect`` threads while the env steps and on ``update`` threads (0 = every
     usable core) for the PPO update: during collection torch's spinning OpenMP workers would
     compete with MuJoCo's pool, while during the update the physics is idle and its cores are free.
-    :meth:`restore` gives the process back the count it had before (the run's ``close``)."""
+    Only while the trainer trains: its shutdown, which runs however training ends, gives the
+    process back the count it had."""
 
     def __init__(self, collect: int, update: int):
         if collect < 1:
@@ -39,6 +40,10 @@ class TorchThreads(StatelessHook):
         self.collect = collect
         self.update = update or len(os.sched_getaffinity(0))
         self.previous = torch.get_num_threads()
+
+    def start(self) -> None:
+        self.previous = torch.get_num_threads()
+        self.for_collection()
 
     def for_update(self) -> None:
         torch.set_num_threads(self.update)
@@ -50,9 +55,10 @@ class TorchThreads(StatelessHook):
         torch.set_num_threads(self.previous)
 
     def register(self, trainer, name: str = "torch_threads"):
-        self.for_collection()
+        trainer.register_op("setup", self.start)
         trainer.register_op("pre_optim_steps", self.for_update)
         trainer.register_op("post_steps", self.for_collection)
+        trainer.register_op("shutdown", self.restore)
 
 
 class AdvantageHook(StatelessHook):

@@ -24,6 +24,7 @@ from jaeger_marl.task import TaskConfig, WbcTask
 
 from .config import TrainConfig
 from .policy import SplitAction
+from .threads import torch_threads
 
 try:
     from rsl_rl.env import VecEnv
@@ -104,17 +105,15 @@ def as_actor(policy: torch.nn.Module, robot) -> TensorDictSequential:
 def train(cfg: TrainConfig, run_dir: Path) -> Path:
     """Train for ``cfg.run.total_frames`` frames; writes ``run_dir/policy.pt`` (TorchScript)."""
     torch.manual_seed(cfg.run.seed)
-    previous_threads = torch.get_num_threads()
-    torch.set_num_threads(cfg.run.torch_threads)
-    env = RslRlVecEnv(cfg)
-    try:
-        runner_cfg = train_config(cfg)
-        runner = OnPolicyRunner(env, runner_cfg, log_dir=str(run_dir / "rsl_rl"), device=cfg.run.device)
-        iterations = max(1, cfg.run.total_frames // (runner_cfg["num_steps_per_env"] * env.num_envs))
-        runner.learn(iterations)
-    finally:
-        env.close()
-        torch.set_num_threads(previous_threads)
+    with torch_threads(cfg.run.torch_threads):
+        env = RslRlVecEnv(cfg)
+        try:
+            runner_cfg = train_config(cfg)
+            runner = OnPolicyRunner(env, runner_cfg, log_dir=str(run_dir / "rsl_rl"), device=cfg.run.device)
+            iterations = max(1, cfg.run.total_frames // (runner_cfg["num_steps_per_env"] * env.num_envs))
+            runner.learn(iterations)
+        finally:
+            env.close()
     path = run_dir / "policy.pt"
     with atomic_write(path) as f:
         torch.jit.save(torch.jit.script(runner.alg.get_policy().as_jit().cpu()), f)

@@ -230,4 +230,3 @@ class MappoRun:
     def close(self) -> None:
         self.collector.shutdown()
         self.logger.close()
-        self.hooks["torch_threads"].restore()

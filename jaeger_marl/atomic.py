@@ -12,14 +12,16 @@ from typing import BinaryIO, Iterator
 @contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path in ``path``'s directory, with ``path``'s suffix so that writers which
-    infer the format from the name still do; on success it is renamed over ``path`` with the usual
-    permissions (umask), on any error it is removed."""
+    infer the format from the name still do; on success it is fsynced and renamed over ``path``
+    with the usual permissions (umask), on any error it is removed."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}")
     os.close(fd)
     try:
         yield Path(tmp)
+        with open(tmp, "rb") as written:  # on disk before the rename makes it the file
+            os.fsync(written.fileno())
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600
@@ -32,8 +34,6 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
 @contextmanager
 def atomic_write(path: str | Path) -> Iterator[BinaryIO]:
-    """Yield a binary file that replaces ``path`` once written and fsynced (:func:`atomic_path`)."""
+    """Yield a binary file that replaces ``path`` once written (:func:`atomic_path`)."""
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         yield f
-        f.flush()
-        os.fsync(f.fileno())

@@ -1,7 +1,8 @@
 """Exact snapshots of simulator/task objects, so a resumed run continues bit for bit.
 
 An object's snapshot is every numpy array it owns (views are skipped: they follow their base),
-the named integer scalars, and its random generator's state.
+the named integer scalars, and its random generator's state. Arrays an object no longer owns are
+named as ``retired`` on restore, so checkpoints written by earlier versions still load.
 """
 
 from __future__ import annotations
@@ -18,9 +19,11 @@ def take(obj: Any, scalars: Iterable[str] = ()) -> dict[str, Any]:
     return state
 
 
-def restore(obj: Any, state: dict[str, Any], scalars: Iterable[str] = ()) -> None:
-    scalars = set(scalars)
+def restore(obj: Any, state: dict[str, Any], scalars: Iterable[str] = (), retired: Iterable[str] = ()) -> None:
+    scalars, retired = set(scalars), set(retired)
     for key, value in state.items():
+        if key in retired:
+            continue
         if key == "rng":
             obj.rng.bit_generator.state = value
         elif key in scalars:

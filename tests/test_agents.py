@@ -21,6 +21,7 @@ from jaeger_marl.agents.mappo import GroupPPOLoss, make_gae, shared_reward
 from jaeger_marl.agents.networks import GatedTransformerXL, GTrXLBlock, LowerActor, MLPActor
 from jaeger_marl.agents.policy import MEMORY, MEMORY_VALID, build_policy
 from jaeger_marl.agents.trainer import MappoRun, make_env
+from jaeger_marl.robots import get_robot
 from train_fixtures import TINY, tiny_config
 
 
@@ -396,6 +397,27 @@ def test_zero_action_evaluation_is_deterministic_and_bounded():
     assert 0.0 <= a["survival"] <= 1.0 and 0.0 < a["mean_survival_s"] <= 1.0
     assert all(np.isfinite(a[k]) and a[k] >= 0 for k in ROOT_METRICS)
     assert np.isfinite(a["mean_return"]) and a["mean_return"] != 0.0
+
+
+def test_evaluation_keeps_torch_on_the_collection_threads_and_gives_them_back():
+    cfg = tiny_config("run.torch_threads=1")
+    robot = get_robot(cfg.run.robot)
+    joints = {"upper": robot.upper_idx, "lower": robot.lower_idx}
+    seen = set()
+
+    def zero_actor(td):  # what a policy sees of torch's thread count while the worlds step
+        seen.add(torch.get_num_threads())
+        for group, idx in joints.items():
+            td.set((group, "action"), torch.zeros(*td.batch_size, 1, idx.size))
+        return td
+
+    process_threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        evaluate(cfg, zero_actor, episodes=2, seconds=0.2, seed=7)
+        assert seen == {1} and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(process_threads)
 
 
 def test_evaluation_return_sums_the_reward_until_the_fall(monkeypatch):

@@ -521,13 +521,17 @@ def test_imu_reads_the_state_the_step_ends_in(imu_pos):
 
 
 def test_step_readings_are_mujocos_own_record_of_the_step():
-    """Each world's step replayed with plain mj_step: the final state, the last substep's sole,
-    force and torque sensors (the force on the foot is the sensor's negation), the contact flags,
-    the joint accelerations over the step and the step count all match."""
+    """Each world's step replayed with plain mj_step: the final state and clock, the last substep's
+    sole, force and torque sensors (the force on the foot is the sensor's negation), the contact
+    flags, the joint accelerations over the step and the step count all match. Randomisation is
+    off, so every substep applies the step's targets; the delay and push tests cover the rest."""
     sim = BatchSim(get_robot("h1"), 3, randomization=OFF, seed=0)
     m, data, rng = sim.model, mujoco.MjData(sim.model), np.random.default_rng(4)
     full = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    reading = {name: m.sensor(name) for name in ("left_sole_pos", "right_sole_vel", "right_foot_force")}
+    feet = ("left", "right")
+    sole_pos, sole_vel, force = ([m.sensor(f"{f}_{kind}") for f in feet] for kind in ("sole_pos", "sole_vel", "foot_force"))
+    torques = [m.sensor(f"{j}_torque") for j in sim.robot.joint_names]
+    read = lambda sensor, dim=3: data.sensordata[sensor.adr[0]:sensor.adr[0] + dim]
     contacts_seen = set()
     try:
         for step in range(1, 31):
@@ -541,14 +545,34 @@ def test_step_readings_are_mujocos_own_record_of_the_step():
                 for _ in range(sim.nsub):
                     mujoco.mj_step(m, data)
                 np.testing.assert_allclose(sim.qpos[w], data.qpos, atol=1e-9)
-                sens = {k: data.sensordata[s.adr[0]:s.adr[0] + 3] for k, s in reading.items()}
-                np.testing.assert_allclose(sim.foot_pos[w, 0], sens["left_sole_pos"], atol=1e-9)
-                np.testing.assert_allclose(sim.foot_vel[w, 1], sens["right_sole_vel"], atol=1e-9)
-                np.testing.assert_allclose(sim.foot_force[w, 1], -sens["right_foot_force"], atol=1e-6)
-                assert sim.foot_contact[w, 1] == (-sens["right_foot_force"][2] > 1.0)
-                contacts_seen.add(bool(sim.foot_contact[w, 1]))
+                np.testing.assert_allclose(sim.qvel[w], data.qvel, atol=1e-9)
+                assert sim.time[w] == pytest.approx(data.time, abs=1e-12)
+                np.testing.assert_allclose(sim.torque[w], [read(t, 1)[0] for t in torques], atol=1e-6)
+                for k in range(2):
+                    np.testing.assert_allclose(sim.foot_pos[w, k], read(sole_pos[k]), atol=1e-9)
+                    np.testing.assert_allclose(sim.foot_vel[w, k], read(sole_vel[k]), atol=1e-9)
+                    np.testing.assert_allclose(sim.foot_force[w, k], -read(force[k]), atol=1e-6)
+                    assert sim.foot_contact[w, k] == (-read(force[k])[2] > 1.0)
+                    contacts_seen.add(bool(sim.foot_contact[w, k]))
                 acc = (data.qvel[6:] - before[w, 1 + m.nq + 6:1 + m.nq + m.nv]) / sim.policy_dt
                 np.testing.assert_allclose(sim.joint_acc[w], acc, atol=1e-6)
         assert contacts_seen == {True, False}  # both cases were checked
     finally:
         sim.close()
+
+
+def test_state_dict_continues_exactly_and_loads_earlier_versions(sims):
+    sim = sims(n=3, randomization=DEFAULT, seed=2)
+    rollout(sim, 4)
+    saved = sim.state_dict()
+    first = rollout(sim, 6, seed=9)
+    sim.load_state_dict(saved)
+    for a, b in zip(first, rollout(sim, 6, seed=9)):
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    # a checkpoint written before the step's kernels also held these derived arrays
+    earlier = {**saved, "_rows": np.zeros((3, sim.nsub), dtype=np.int64), "_imu_pos": np.zeros(3)}
+    sim.load_state_dict(earlier)
+    np.testing.assert_array_equal(rollout(sim, 6, seed=9)[-1]["qpos"], first[-1]["qpos"])
+    with pytest.raises(ValueError, match="snapshot field '_unknown'"):
+        sim.load_state_dict({**saved, "_unknown": np.zeros(2)})

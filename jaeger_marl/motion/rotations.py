@@ -93,6 +93,8 @@ def orthonormal_frame(primary: np.ndarray, hint: np.ndarray, axes: str = "zx") -
     b = hint - np.sum(hint * a, axis=-1, keepdims=True) * a
     least_aligned = np.eye(3)[np.argmin(np.abs(a), axis=-1)]  # never parallel to a
     b = _unit(b, _unit(np.cross(a, least_aligned), None))
+    # once more: a hint barely off the primary leaves a b whose rounding is no longer orthogonal
+    b = _unit(b - np.sum(b * a, axis=-1, keepdims=True) * a, None)
     cols = [None, None, None]
     cols[i], cols[j] = a, b
     k = 3 - i - j

@@ -33,6 +33,9 @@ from .scene import build_scene
 # A joint or base speed above this (rad/s or m/s) is not a humanoid any more: treat as divergence.
 MAX_SPEED = 1.0e3
 CONTACT_THRESHOLD = 1.0  # N of vertical force for a foot to count as in contact
+# Arrays the simulator owned before its step moved into kernels: derived ones, which checkpoints
+# written then still hold, and which are skipped when they are loaded.
+RETIRED_STATE = ("_rows", "_imu_pos")
 
 
 class BatchSim:
@@ -277,7 +280,7 @@ class BatchSim:
         return snapshot.take(self, scalars=("_head",))
 
     def load_state_dict(self, state: dict) -> None:
-        snapshot.restore(self, state, scalars=("_head",))
+        snapshot.restore(self, state, scalars=("_head",), retired=RETIRED_STATE)
         for w in range(self.num_worlds):
             self._apply_dynamics(w)
 
