@@ -106,10 +106,11 @@ def test_orthonormal_frame_is_a_rotation_even_for_degenerate_directions(axes):
     np.testing.assert_array_equal(frames[3, :, i], np.eye(3)[i])
     for k in (0, 5):  # the second axis in the plane of the two, on the hint's side
         assert frames[k, :, j] @ hint[k] > 0 and abs(np.cross(primary[k], hint[k]) @ frames[k, :, j]) < 1e-12
-    # nearly straight limbs: the hint's sideways part just around the threshold
+    # nearly straight limbs: the hint's sideways part from far below the degenerate threshold to
+    # well above the double projection's
     limb = rng.normal(size=(2000, 3)) * 0.4
     sideways = np.cross(limb, rng.normal(size=(2000, 3)))
-    sideways *= rng.uniform(0.5e-9, 5e-9, (2000, 1)) / np.linalg.norm(sideways, axis=1, keepdims=True)
+    sideways *= 10.0 ** rng.uniform(-10, -2, (2000, 1)) / np.linalg.norm(sideways, axis=1, keepdims=True)
     near = orthonormal_frame(limb, 1.3 * limb + sideways, axes)
     np.testing.assert_allclose(near.swapaxes(-1, -2) @ near, np.broadcast_to(np.eye(3), near.shape), atol=1e-12)
 

@@ -89,12 +89,16 @@ def orthonormal_frame(primary: np.ndarray, hint: np.ndarray, axes: str = "zx") -
     zero for some direction orthogonal to it.
     """
     i, j = (AXES.index(a) for a in axes)
-    a = _unit(primary, np.eye(3)[i])
-    b = hint - np.sum(hint * a, axis=-1, keepdims=True) * a
-    least_aligned = np.eye(3)[np.argmin(np.abs(a), axis=-1)]  # never parallel to a
-    b = _unit(b, _unit(np.cross(a, least_aligned), None))
-    # once more: a hint barely off the primary leaves a b whose rounding is no longer orthogonal
-    b = _unit(b - np.sum(b * a, axis=-1, keepdims=True) * a, None)
+    a = _unit(primary, lambda: np.eye(3)[i])
+    b = _orthogonal_part(hint, a)
+    norm = np.linalg.norm(b, axis=-1, keepdims=True)
+    if (norm < NEARLY_PARALLEL).any():
+        # a hint (nearly) along the primary: its rounding leaves b visibly off orthogonal, so
+        # project once more; where nothing is left, any direction orthogonal to the primary
+        b = np.where(norm <= DEGENERATE, _perpendicular(a),
+                     _orthogonal_part(b / np.maximum(norm, DEGENERATE), a))
+        norm = np.linalg.norm(b, axis=-1, keepdims=True)
+    b = b / norm
     cols = [None, None, None]
     cols[i], cols[j] = a, b
     k = 3 - i - j
@@ -102,11 +106,29 @@ def orthonormal_frame(primary: np.ndarray, hint: np.ndarray, axes: str = "zx") -
     return np.stack(cols, axis=-1)
 
 
-def _unit(v: np.ndarray, fallback: np.ndarray | None, eps: float = 1e-9) -> np.ndarray:
-    """``v`` normalised along its last axis; ``fallback`` where its norm is below ``eps``."""
+DEGENERATE = 1e-9  # a direction shorter than this (m) is taken as undefined
+NEARLY_PARALLEL = 1e-4  # m of hint left off the primary below which b is projected twice
+
+
+def _unit(v: np.ndarray, fallback) -> np.ndarray:
+    """``v`` normalised along its last axis; ``fallback()`` (unit vectors) where it is degenerate.
+    The fallback is only built when some vector needs it, which keeps the usual call cheap."""
     norm = np.linalg.norm(v, axis=-1, keepdims=True)
-    unit = v / np.maximum(norm, eps)
-    return unit if fallback is None else np.where(norm > eps, unit, fallback)
+    small = norm <= DEGENERATE
+    if not small.any():
+        return v / norm
+    return np.where(small, fallback(), v / np.maximum(norm, DEGENERATE))
+
+
+def _orthogonal_part(v: np.ndarray, unit: np.ndarray) -> np.ndarray:
+    return v - np.sum(v * unit, axis=-1, keepdims=True) * unit
+
+
+def _perpendicular(unit: np.ndarray) -> np.ndarray:
+    """Unit vectors orthogonal to ``unit``: its cross product with the axis least aligned with it."""
+    least_aligned = np.eye(3)[np.argmin(np.abs(unit), axis=-1)]
+    side = np.cross(unit, least_aligned)
+    return side / np.linalg.norm(side, axis=-1, keepdims=True)
 
 
 def yaw_of(vec_xy: np.ndarray) -> np.ndarray:
