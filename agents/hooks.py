@@ -39,7 +39,6 @@ class TorchThreads(StatelessHook):
             raise ValueError(f"run.update_threads must be >= 0 (0 = every usable core), got {update}")
         self.collect = collect
         self.update = update or len(os.sched_getaffinity(0))
-        self.previous = torch.get_num_threads()
 
     def start(self) -> None:
         self.previous = torch.get_num_threads()

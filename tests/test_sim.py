@@ -520,45 +520,43 @@ def test_imu_reads_the_state_the_step_ends_in(imu_pos):
         sim.close()
 
 
-def test_step_readings_are_mujocos_own_record_of_the_step():
+def test_step_readings_are_mujocos_own_record_of_the_step(sims):
     """Each world's step replayed with plain mj_step: the final state and clock, the last substep's
     sole, force and torque sensors (the force on the foot is the sensor's negation), the contact
     flags, the joint accelerations over the step and the step count all match. Randomisation is
     off, so every substep applies the step's targets; the delay and push tests cover the rest."""
-    sim = BatchSim(get_robot("h1"), 3, randomization=OFF, seed=0)
+    sim = sims(n=3)
     m, data, rng = sim.model, mujoco.MjData(sim.model), np.random.default_rng(4)
     full = mujoco.mjtState.mjSTATE_FULLPHYSICS
     feet = ("left", "right")
-    sole_pos, sole_vel, force = ([m.sensor(f"{f}_{kind}") for f in feet] for kind in ("sole_pos", "sole_vel", "foot_force"))
+    sole_pos, sole_vel, force = ([m.sensor(f"{f}_{kind}") for f in feet]
+                                 for kind in ("sole_pos", "sole_vel", "foot_force"))
     torques = [m.sensor(f"{j}_torque") for j in sim.robot.joint_names]
     read = lambda sensor, dim=3: data.sensordata[sensor.adr[0]:sensor.adr[0] + dim]
     contacts_seen = set()
-    try:
-        for step in range(1, 31):
-            before = sim.physics_state.copy()
-            targets = random_targets(sim, rng)
-            sim.step(targets)
-            assert sim.episode_steps.tolist() == [step] * 3
-            for w in range(3):
-                mujoco.mj_setState(m, data, before[w], full)
-                data.ctrl[:] = targets[w]
-                for _ in range(sim.nsub):
-                    mujoco.mj_step(m, data)
-                np.testing.assert_allclose(sim.qpos[w], data.qpos, atol=1e-9)
-                np.testing.assert_allclose(sim.qvel[w], data.qvel, atol=1e-9)
-                assert sim.time[w] == pytest.approx(data.time, abs=1e-12)
-                np.testing.assert_allclose(sim.torque[w], [read(t, 1)[0] for t in torques], atol=1e-6)
-                for k in range(2):
-                    np.testing.assert_allclose(sim.foot_pos[w, k], read(sole_pos[k]), atol=1e-9)
-                    np.testing.assert_allclose(sim.foot_vel[w, k], read(sole_vel[k]), atol=1e-9)
-                    np.testing.assert_allclose(sim.foot_force[w, k], -read(force[k]), atol=1e-6)
-                    assert sim.foot_contact[w, k] == (-read(force[k])[2] > 1.0)
-                    contacts_seen.add(bool(sim.foot_contact[w, k]))
-                acc = (data.qvel[6:] - before[w, 1 + m.nq + 6:1 + m.nq + m.nv]) / sim.policy_dt
-                np.testing.assert_allclose(sim.joint_acc[w], acc, atol=1e-6)
-        assert contacts_seen == {True, False}  # both cases were checked
-    finally:
-        sim.close()
+    for step in range(1, 31):
+        before = sim.physics_state.copy()
+        targets = random_targets(sim, rng)
+        sim.step(targets)
+        assert sim.episode_steps.tolist() == [step] * 3
+        for w in range(3):
+            mujoco.mj_setState(m, data, before[w], full)
+            data.ctrl[:] = targets[w]
+            for _ in range(sim.nsub):
+                mujoco.mj_step(m, data)
+            np.testing.assert_allclose(sim.qpos[w], data.qpos, atol=1e-9)
+            np.testing.assert_allclose(sim.qvel[w], data.qvel, atol=1e-9)
+            assert sim.time[w] == pytest.approx(data.time, abs=1e-12)
+            np.testing.assert_allclose(sim.torque[w], [read(t, 1)[0] for t in torques], atol=1e-6)
+            for k in range(2):
+                np.testing.assert_allclose(sim.foot_pos[w, k], read(sole_pos[k]), atol=1e-9)
+                np.testing.assert_allclose(sim.foot_vel[w, k], read(sole_vel[k]), atol=1e-9)
+                np.testing.assert_allclose(sim.foot_force[w, k], -read(force[k]), atol=1e-6)
+                assert sim.foot_contact[w, k] == (-read(force[k])[2] > 1.0)
+                contacts_seen.add(bool(sim.foot_contact[w, k]))
+            acc = (data.qvel[6:] - before[w, 1 + m.nq + 6:1 + m.nq + m.nv]) / sim.policy_dt
+            np.testing.assert_allclose(sim.joint_acc[w], acc, atol=1e-6)
+    assert contacts_seen == {True, False}  # both cases were checked
 
 
 def test_state_dict_continues_exactly_and_loads_earlier_versions(sims):

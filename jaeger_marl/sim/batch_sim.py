@@ -171,8 +171,8 @@ class BatchSim:
             foot_pos_adr=np.array([self._sensor(f"{f}_sole_pos").start for f in feet]),
             foot_vel_adr=np.array([self._sensor(f"{f}_sole_vel").start for f in feet]),
             foot_force_adr=np.array([self._sensor(f"{f}_foot_force").start for f in feet]),
-            nq=m.nq, nv=m.nv, push_every=self._push_every, policy_dt=self.policy_dt, physics_dt=self.dt, max_speed=MAX_SPEED,
-            contact_threshold=CONTACT_THRESHOLD))
+            nq=m.nq, nv=m.nv, push_every=self._push_every, policy_dt=self.policy_dt,
+            physics_dt=self.dt, max_speed=MAX_SPEED, contact_threshold=CONTACT_THRESHOLD))
 
     # ----------------------------------------------------------------------------------- reset
     def default_qpos(self) -> np.ndarray:
