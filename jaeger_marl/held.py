@@ -1,13 +1,16 @@
-"""Hand a NamedTuple of arrays to numba kernels by reference.
+"""Hand arrays to numba kernels: the bound ones by reference, a caller's input checked cheaply.
 
-A kernel that takes the tuple itself unboxes every field on every call: for the task's 80-odd
-fields that cost 13 µs, more than the work at one world. :func:`hold` wraps the tuple in a numba
-struct once, so each call passes one pointer. Its owner must therefore never rebind an array it
-has handed over; it updates them in place.
+A kernel that takes a NamedTuple of arrays unboxes every field on every call: for the task's
+80-odd fields that cost 13 µs, more than the work at one world. :func:`hold` wraps the tuple in a
+numba struct once, so each call passes one pointer. Its owner must therefore never rebind an array
+it has handed over; it updates them in place.
+
+:func:`kernel_input` checks the one array a call brings (actions, targets).
 """
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit, types
 from numba.experimental import structref
 from numba.extending import overload
@@ -45,3 +48,24 @@ def _new_holder_impl(arrays):
 def hold(arrays):
     """A :class:`Held` of ``arrays`` (a NamedTuple of numpy arrays and scalars)."""
     return _new_holder(arrays)
+
+
+FLOAT64 = np.dtype(np.float64)
+
+
+def kernel_input(value, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """``value`` as the array the kernels are compiled for: float64 of ``shape``, C-contiguous,
+    aligned and writeable. ``value`` itself when it already is one (a front-end's own buffer).
+
+    Any other layout would make numba compile a new specialisation of the kernel, a stall of
+    about 3 s: a strided view, such as a column slice of a larger array, or a read-only one.
+    The attribute test comes first because right after a physics step numpy's conversion code
+    is out of the caches: there ``np.asarray(x, dtype=np.float64)`` and a shape check, in the task
+    and again in the simulator, cost about 9 µs of a one-world PettingZoo step.
+    """
+    if type(value) is np.ndarray and value.dtype is FLOAT64 and value.shape == shape and value.flags.carray:
+        return value
+    array = np.require(value, np.float64, ("C", "A", "W"))
+    if array.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {array.shape}")
+    return array

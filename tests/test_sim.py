@@ -386,6 +386,28 @@ def test_bad_targets_rejected(sims, kind):
         np.testing.assert_array_equal(value, before[key], err_msg=key)
 
 
+@pytest.mark.parametrize("layout", ["strided", "read-only", "float32", "list"])
+def test_targets_in_any_layout_step_alike_and_compile_nothing(sims, layout):
+    """A target array the kernels are not compiled for (a strided view, such as a column slice of
+    a larger array, or a read-only one) is converted first: the same step, and no new kernel
+    specialisation, which would stall the step for seconds."""
+    from jaeger_marl.sim import kernels
+
+    reference, other = sims(n=2, seed=3), sims(n=2, seed=3)
+    rng = np.random.default_rng(0)
+    targets = default_targets(reference) + rng.uniform(-0.2, 0.2, (2, reference.model.nu))
+    given = {"strided": np.repeat(targets, 2, axis=1)[:, ::2], "float32": targets.astype(np.float32),
+             "read-only": targets.copy(), "list": targets.tolist()}[layout]
+    if layout == "read-only":
+        given.setflags(write=False)
+    reference.step(targets if layout != "float32" else targets.astype(np.float32).astype(np.float64))
+    compiled = set(kernels.before_rollout.signatures)  # the one specialisation, now loaded
+    other.step(given)
+    assert set(kernels.before_rollout.signatures) == compiled
+    for key, value in snapshot(reference).items():
+        np.testing.assert_array_equal(snapshot(other)[key], value, err_msg=key)
+
+
 @pytest.mark.parametrize("worlds", [[3], [-1], [0, 5]])
 def test_reset_out_of_range_rejected(sims, worlds):
     sim = sims(n=3)

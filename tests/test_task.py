@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jaeger_marl.robots import get_robot
-from jaeger_marl.task import MotionLibrary, TaskConfig, WbcTask, procedural_library
+from jaeger_marl.task import MotionLibrary, TaskConfig, WbcTask, kernels, procedural_library
 from jaeger_marl.task.rewards import REWARD_TERMS
 
 WEIGHTS = {term.name: term.weight for term in REWARD_TERMS}
@@ -545,6 +545,27 @@ def test_one_or_no_reward_term_left_active(tasks, kept):
 def test_unknown_config_key_names_it():
     with pytest.raises(TypeError, match="episode_lenght_s"):
         TaskConfig.from_kwargs(episode_lenght_s=3.0)
+
+
+def test_scalar_options_stored_as_their_type_and_compile_nothing(tasks):
+    """``amplitude_scale=1`` (an int) or a numpy scalar is stored as a float: the kernels are
+    specialised on their arguments' types, and would otherwise compile anew (seconds)."""
+    tasks().step(np.zeros((1, 19)))  # load the one specialisation of each kernel
+    compiled = {k: set(getattr(kernels, k).signatures) for k in ("prepare_step", "after_step", "after_reset")}
+    task = tasks(amplitude_scale=1, gait_period=np.float32(0.8), lower_history=np.int64(15),
+                 hold_upper_default=np.bool_(True))
+    cfg = task.config
+    assert [type(v) for v in (cfg.amplitude_scale, cfg.gait_period, cfg.lower_history, cfg.hold_upper_default)] \
+        == [float, float, int, bool]
+    task.step(np.zeros((1, task.robot.num_dof)))
+    assert {k: set(getattr(kernels, k).signatures) for k in compiled} == compiled
+
+
+@pytest.mark.parametrize("option, value", [("hold_upper_default", 1), ("lower_history", 15.5),
+                                           ("gait_period", True), ("episode_length_s", "20")])
+def test_scalar_option_of_the_wrong_type_names_it(option, value):
+    with pytest.raises(TypeError, match=option):
+        TaskConfig(**{option: value})
 
 
 def test_invalid_mode_rejected():

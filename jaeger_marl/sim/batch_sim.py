@@ -24,7 +24,7 @@ import mujoco.rollout
 import numpy as np
 
 from .. import snapshot
-from ..held import hold
+from ..held import hold, kernel_input
 from ..robots.robot import Robot
 from . import kernels
 from .randomization import DYNAMICS_FIELDS, ModelRandomizer, Randomization
@@ -251,10 +251,7 @@ class BatchSim:
     # ------------------------------------------------------------------------------------ step
     def step(self, targets: np.ndarray) -> None:
         """Advance every world by one policy step towards joint position ``targets`` [N, dof] (rad)."""
-        n, nu = self.num_worlds, self.model.nu
-        targets = np.asarray(targets, dtype=np.float64)
-        if targets.shape != (n, nu):
-            raise ValueError(f"targets: expected shape {(n, nu)}, got {targets.shape}")
+        targets = kernel_input(targets, self.targets.shape, "targets")
         head = (self._head + 1) % self._depth
         status = kernels.before_rollout(self._arrays, targets, head)
         if status == kernels.NOT_FINITE:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Mapping, Optional
+
+import numpy as np
 
 from ..sim.randomization import Randomization
 
@@ -58,6 +61,7 @@ class TaskConfig:
     nthread: int = 1
 
     def __post_init__(self):
+        self._coerce_scalars()
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         for name in ("lower_history", "upper_history"):
@@ -76,6 +80,19 @@ class TaskConfig:
         check_amplitude_scale(self.amplitude_scale)
         self.randomization = resolve_randomization(self.randomization)
 
+    def _coerce_scalars(self) -> None:
+        """The scalar fields as exactly their annotated Python type. The compiled kernels are
+        specialised on their arguments' types: ``amplitude_scale=1`` or ``hold_upper_default=1``
+        would otherwise compile new kernels (a stall of about 7 s) and add them to the cache."""
+        for f in fields(self):
+            if f.type not in SCALAR_TYPES:
+                continue
+            accepted, stored, what = SCALAR_TYPES[f.type]
+            value = getattr(self, f.name)
+            if not isinstance(value, accepted) or (stored is not bool and isinstance(value, bool)):
+                raise TypeError(f"{f.name} must be {what}, got {value!r}")
+            setattr(self, f.name, stored(value))
+
     @classmethod
     def from_kwargs(cls, **kwargs) -> "TaskConfig":
         known = {f.name for f in fields(cls)}
@@ -88,6 +105,12 @@ class TaskConfig:
         out = asdict(self)
         out["randomization"] = asdict(self.randomization)
         return out
+
+
+# A scalar field's annotation -> the values it accepts (numpy scalars too), the type it stores.
+SCALAR_TYPES = {"float": (numbers.Real, float, "a real number"),
+                "int": (numbers.Integral, int, "an integer"),
+                "bool": ((bool, np.bool_), bool, "a bool")}
 
 
 def check_amplitude_scale(value: float) -> None:

@@ -31,7 +31,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .. import snapshot
-from ..held import hold
+from ..held import hold, kernel_input
 from ..robots import Robot, get_robot
 from ..sim import BatchSim
 from . import kernels
@@ -297,10 +297,8 @@ class WbcTask:
         Afterwards ``reward``, ``reward_terms``, ``terminated``, ``truncated`` and the observation
         views describe the new state; finished worlds are not reset here (the caller decides).
         """
-        n, d, cfg = self.num_worlds, self.robot.num_dof, self.config
-        actions = np.asarray(actions, dtype=np.float64)
-        if actions.shape != (n, d):
-            raise ValueError(f"actions: expected shape {(n, d)}, got {actions.shape}")
+        cfg = self.config
+        actions = kernel_input(actions, self.actions.shape, "actions")
         status = kernels.prepare_step(self._arrays, actions, cfg.hold_upper_default)
         if status == kernels.NOT_FINITE:
             raise ValueError("actions: contains NaN or inf")
