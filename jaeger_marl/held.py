@@ -55,13 +55,9 @@ FLOAT64 = np.dtype(np.float64)
 
 def kernel_input(value, shape: tuple[int, ...], name: str) -> np.ndarray:
     """``value`` as the array the kernels are compiled for: float64 of ``shape``, C-contiguous,
-    aligned and writeable. ``value`` itself when it already is one (a front-end's own buffer).
-
-    Any other layout would make numba compile a new specialisation of the kernel, a stall of
-    about 3 s: a strided view, such as a column slice of a larger array, or a read-only one.
-    The attribute test comes first because right after a physics step numpy's conversion code
-    is out of the caches: there ``np.asarray(x, dtype=np.float64)`` and a shape check, in the task
-    and again in the simulator, cost about 9 µs of a one-world PettingZoo step.
+    aligned and writeable; ``value`` itself, uncopied, when it already is one (a front-end's own
+    buffer). Any other layout would make numba compile a new specialisation of the kernel, a
+    stall of about 3 s: a strided view (a column slice of a larger array), a read-only array.
     """
     if type(value) is np.ndarray and value.dtype is FLOAT64 and value.shape == shape and value.flags.carray:
         return value
