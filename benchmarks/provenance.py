@@ -1,12 +1,14 @@
-"""Where a benchmark's numbers came from: the commit, whether the code differed from it, and the
-machine."""
+"""Where a benchmark's numbers came from: the commit, whether the code differed from it, the
+machine, and how busy other processes kept it."""
 
 from __future__ import annotations
 
 import os
 import platform
 import subprocess
+import time
 from pathlib import Path
+from typing import Optional
 
 HERE = Path(__file__).resolve().parent
 
@@ -42,3 +44,48 @@ def machine() -> str:
         pass
     usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return f"{cpu}, {os.cpu_count()} logical cores ({usable} usable)"
+
+
+class LoadMeter:
+    """How many cores *other* processes kept busy between construction and :meth:`cores`.
+
+    Why: on a shared machine a throughput number is only meaningful next to the load it was
+    measured under; this reads /proc/stat (all CPU time) minus this process's own CPU time.
+    """
+
+    def __init__(self):
+        self._start = self._sample()
+
+    @staticmethod
+    def _sample() -> Optional[tuple[float, float, float]]:
+        try:
+            fields = [float(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+        except (OSError, ValueError):
+            return None
+        busy = sum(fields[:3]) + sum(fields[5:8])  # user nice system, irq softirq steal
+        own = sum(os.times()[:2])
+        return busy / os.sysconf("SC_CLK_TCK"), own, time.perf_counter()
+
+    def cores(self) -> Optional[float]:
+        end = self._sample()
+        if self._start is None or end is None:
+            return None
+        (b0, o0, t0), (b1, o1, t1) = self._start, end
+        return max(0.0, ((b1 - b0) - (o1 - o0)) / max(t1 - t0, 1e-9))
+
+
+def wait_for_quiet(threshold: float, timeout: float) -> Optional[float]:
+    """Wait (at most ``timeout`` s) until other processes use fewer than ``threshold`` cores over a
+    one-second window; returns the last window's load. Why: on a shared machine a timing taken
+    while someone else's tests run says nothing about the code."""
+    deadline, told = time.perf_counter() + timeout, False
+    while True:
+        meter = LoadMeter()
+        time.sleep(1.0)
+        load = meter.cores()
+        if load is None or load < threshold or time.perf_counter() >= deadline:
+            return load
+        if not told:
+            print(f"  waiting for other processes ({load:.2f} cores busy) to quieten down...",
+                  flush=True)
+            told = True

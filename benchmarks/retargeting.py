@@ -17,7 +17,7 @@ smoothness = RMS of the second difference (rad per frame^2) of the six shoulder 
 two real OMOMO clips, which the script fetches with ``pip download`` into ``--cache`` (it says
 so when it does). No curation filter is applied (the paper evaluates on all of AMASS).
 
-    python benchmarks/retargeting.py                 # both robots (about 2.5 min on 2 quiet cores)
+    python benchmarks/retargeting.py                 # both robots (about 4 min on 2 quiet cores)
     python benchmarks/retargeting.py --robot h1 --ik-iterations 100
 """
 
@@ -49,7 +49,7 @@ from jaeger_marl.motion.sources.holosoma import fetch_omomo, load_omomo
 from jaeger_marl.motion.sources.procedural import procedural_motion
 from jaeger_marl.motion.streaming import StreamingRetargeter
 from jaeger_marl.robots import ROBOT_NAMES, get_robot
-from provenance import git_revision
+from provenance import LoadMeter, git_revision, wait_for_quiet
 
 HERE = Path(__file__).resolve().parent
 HELD_OUT_SEED = 10_000  # the shipped MLPs were trained on procedural seeds 0..239
@@ -122,8 +122,24 @@ def direct_per_frame_seconds(robot, motion, frames: int = 200) -> float:
     return (time.perf_counter() - start) / frames
 
 
-def mlp_timings(robot, mlp: MLPRetargeter, motion) -> dict:
-    """Streaming (raw joints -> angles, batch 1) and batched network throughput."""
+def interleaved_times(fns: dict, seconds: float) -> dict[str, np.ndarray]:
+    """Wall time of every call of each of ``fns``, called in turn for ``seconds``. Why rounds spread
+    over seconds: on this shared VM the same loop ran 2x slower for seconds at a time while no
+    other process was busy (a neighbour outside the VM, presumably); the best round is the code's."""
+    times = {name: [] for name in fns}
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end or not times[next(iter(fns))]:
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - start)
+    return {name: np.array(t) for name, t in times.items()}
+
+
+def mlp_timings(robot, mlp: MLPRetargeter, motion, args) -> dict:
+    """Streaming (raw joints -> angles, batch 1) and batched network throughput: the two targets
+    nearest their bounds. Timed once other processes use fewer than ``args.quiet_load`` cores, in
+    rounds over ``args.timing_seconds``; the load they added meanwhile is reported."""
     kps = robot_keypoints(robot)
     fit = fit_skeleton(robot, motion, kps)
     stream = StreamingRetargeter(mlp, fit)
@@ -133,7 +149,6 @@ def mlp_timings(robot, mlp: MLPRetargeter, motion) -> dict:
         for frame in joints:
             stream(frame)
 
-    per_frame = best_of(run_stream, 5) / len(joints)
     features = pose_features(fit.targets(motion), kps)
     batch = np.tile(features, (max(1, 65536 // len(features)) + 1, 1))[:65536].astype(np.float32)
     w = [torch.as_tensor(a) for a in mlp.weights]
@@ -147,10 +162,16 @@ def mlp_timings(robot, mlp: MLPRetargeter, motion) -> dict:
                 h = act(torch.addmm(w[3], h, w[2].T), inplace=True)
                 torch.addmm(w[5], h, w[4].T)
 
-    network = len(batch) / best_of(net, 5)
+    wait_for_quiet(args.quiet_load, args.quiet_timeout)
+    load = LoadMeter()
+    times = interleaved_times({"stream": run_stream, "net": net}, args.timing_seconds)
+    other_load = load.cores()
     end_to_end = len(batch) / best_of(lambda: mlp.predict(pose_features(
         np.tile(fit.targets(motion), (len(batch) // len(features) + 1, 1, 1))[:len(batch)], kps)), 3)
-    return {"per_frame": per_frame, "network_fps": network, "end_to_end_fps": end_to_end}
+    return {"per_frame": times["stream"].min() / len(joints), "network_fps": len(batch) / times["net"].min(),
+            "per_frame_median": np.median(times["stream"]) / len(joints),
+            "network_fps_median": len(batch) / np.median(times["net"]), "rounds": len(times["net"]),
+            "end_to_end_fps": end_to_end, "other_load": other_load}
 
 
 def datasets(cache: Path, use_omomo: bool) -> tuple[dict, str]:
@@ -186,7 +207,7 @@ def run_robot(name: str, args, sets: dict, smooth_name: str) -> tuple[list[Row],
         rows.append(Row(label, errors=errors, shoulder_d2=d2, batched_fps=fps))
     ik_frame = ik_per_frame_seconds(robot, smooth_motion, args.ik_iterations, args.ik_timing_frames)
     rows[0].per_frame_s = rows[1].per_frame_s = ik_frame  # one frame: no temporal term to differ
-    timing = mlp_timings(robot, mlp, smooth_motion)
+    timing = mlp_timings(robot, mlp, smooth_motion, args)
     rows[2].per_frame_s = timing["per_frame"]
     rows[3].per_frame_s = direct_per_frame_seconds(robot, smooth_motion)
     return rows, timing
@@ -196,10 +217,15 @@ def verdicts(rows: list[Row], timing: dict, smooth_name: str) -> list[str]:
     ik, ik_s, mlp, copy = rows
     out = []
     ok = lambda c: "PASS" if c else "FAIL"
+    load = timing["other_load"]
+    out.append(f"MLP timings: best of {timing['rounds']} interleaved rounds, under "
+               f"{'?' if load is None else f'{load:.2f}'} cores of other load (other processes, /proc/stat)")
     out.append(f"MLP per frame {mlp.per_frame_s * 1e6:.1f} us <= {TARGETS['mlp_us']:.0f} us: "
-               f"{ok(mlp.per_frame_s * 1e6 <= TARGETS['mlp_us'])}")
+               f"{ok(mlp.per_frame_s * 1e6 <= TARGETS['mlp_us'])}; median round "
+               f"{timing['per_frame_median'] * 1e6:.1f} us")
     out.append(f"MLP batched {timing['network_fps'] / 1e6:.2f} M frames/s (the network, torch, 1 thread) "
-               f">= 1 M: {ok(timing['network_fps'] >= TARGETS['mlp_fps'])}; with features "
+               f">= 1 M: {ok(timing['network_fps'] >= TARGETS['mlp_fps'])}; median round "
+               f"{timing['network_fps_median'] / 1e6:.2f} M frames/s; with features "
                f"(numpy `predict` on 65536 frames) {timing['end_to_end_fps'] / 1e6:.2f} M frames/s; whole "
                f"method step incl. heading/6D root (table) {mlp.batched_fps / 1e6:.2f} M frames/s")
     for name in ik.errors:
@@ -280,6 +306,11 @@ def main(argv=None) -> int:
     p.add_argument("--weights", help="MLP weights, '{robot}' is replaced (default: the shipped ones)")
     p.add_argument("--cache", type=Path, default=HERE / ".cache", help="where the OMOMO clips are fetched to")
     p.add_argument("--no-omomo", action="store_true", help="skip the real clips (no download)")
+    p.add_argument("--timing-seconds", type=float, default=20.0,
+                   help="the MLP's per-frame and batched timings: interleaved rounds for this long")
+    p.add_argument("--quiet-load", type=float, default=0.15,
+                   help="before the MLP timings wait until other processes use fewer cores than this")
+    p.add_argument("--quiet-timeout", type=float, default=60.0, help="longest such wait, s")
     p.add_argument("--out", type=Path, default=HERE / "results" / "retargeting.md")
     args = p.parse_args(argv)
     torch.set_num_threads(1)  # the paper's per-frame setting; batched rows also run on one thread
@@ -293,8 +324,11 @@ def main(argv=None) -> int:
              f"- IK: {args.ik_iterations} Adam iterations per clip (all frames in one batch); per-frame time = "
              f"one frame solved from scratch, mean of {args.ik_timing_frames} frames",
              "- MLP per frame: `StreamingRetargeter` (numpy, raw human joints -> joint angles incl. the stage-1 "
-             "map and heading normalisation), best of 5 passes over 2000 frames; batched: the network "
-             f"alone in torch float32, chunks of {NETWORK_CHUNK}, activations in place, one thread",
+             "map and heading normalisation), a pass over 2000 frames; batched: the network "
+             f"alone in torch float32 on 65536 frames, chunks of {NETWORK_CHUNK}, activations in place, "
+             f"one thread. The two passes alternate for {args.timing_seconds:g} s, after waiting for other "
+             f"processes to use < {args.quiet_load:g} cores; each figure is the best pass ("
+             "passes on this machine ran up to 2x slower for seconds at a time while no other process was busy); the median is beside it",
              "- error: mean keypoint distance (m) to the stage-1-scaled human targets after the ground-contact "
              "fix; no curation filter; data at 50 Hz", ""]
     results = {}

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import itertools
-import os
 import platform
 import shlex
 import sys
@@ -35,7 +34,7 @@ import numpy as np
 
 from jaeger_marl.robots import ROBOT_NAMES, get_robot
 from jaeger_marl.sim import BatchSim, Randomization
-from provenance import git_revision, machine
+from provenance import LoadMeter, git_revision, machine, wait_for_quiet
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_OUT = HERE / "results" / "throughput.md"
@@ -478,34 +477,6 @@ def measure_cell(setup: Setup, kinds: list[RowKind], seconds: float, rounds: int
             stepper.close()
 
 
-class LoadMeter:
-    """How many cores *other* processes kept busy between construction and :meth:`cores`.
-
-    Why: on a shared machine a throughput number is only meaningful next to the load it was
-    measured under; this reads /proc/stat (all CPU time) minus this process's own CPU time.
-    """
-
-    def __init__(self):
-        self._start = self._sample()
-
-    @staticmethod
-    def _sample() -> Optional[tuple[float, float, float]]:
-        try:
-            fields = [float(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-        except (OSError, ValueError):
-            return None
-        busy = sum(fields[:3]) + sum(fields[5:8])  # user nice system, irq softirq steal
-        own = sum(os.times()[:2])
-        return busy / os.sysconf("SC_CLK_TCK"), own, time.perf_counter()
-
-    def cores(self) -> Optional[float]:
-        end = self._sample()
-        if self._start is None or end is None:
-            return None
-        (b0, o0, t0), (b1, o1, t1) = self._start, end
-        return max(0.0, ((b1 - b0) - (o1 - o0)) / max(t1 - t0, 1e-9))
-
-
 # ----------------------------------------------------------------------------------- report
 
 
@@ -666,23 +637,6 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
         p.error("--seconds and --limit-steps must be positive, --rounds >= 1, "
                 "--warmup, --retries and --quiet-timeout >= 0")
     return args
-
-
-def wait_for_quiet(threshold: float, timeout: float) -> Optional[float]:
-    """Wait (at most ``timeout`` s) until other processes use fewer than ``threshold`` cores over a
-    one-second window; returns the last window's load. Why: on a shared machine a cell measured
-    while someone else's tests run says nothing about BatchSim."""
-    deadline, told = time.perf_counter() + timeout, False
-    while True:
-        meter = LoadMeter()
-        time.sleep(1.0)
-        load = meter.cores()
-        if load is None or load < threshold or time.perf_counter() >= deadline:
-            return load
-        if not told:
-            print(f"  waiting for other processes ({load:.2f} cores busy) to quieten down...",
-                  flush=True)
-            told = True
 
 
 def run_cell(cell: Cell, args: argparse.Namespace) -> list[Row]:
