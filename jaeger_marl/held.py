@@ -1,11 +1,12 @@
-"""Hand arrays to numba kernels: the bound ones by reference, a caller's input checked cheaply.
+"""Hand arrays to numba kernels: the bound ones by reference, each call's input in the compiled layout.
 
 A kernel that takes a NamedTuple of arrays unboxes every field on every call: for the task's
 80-odd fields that cost 13 µs, more than the work at one world. :func:`hold` wraps the tuple in a
 numba struct once, so each call passes one pointer. Its owner must therefore never rebind an array
 it has handed over; it updates them in place.
 
-:func:`kernel_input` checks the one array a call brings (actions, targets).
+:func:`kernel_input` checks and, where needed, converts the one array a call brings (actions,
+targets).
 """
 
 from __future__ import annotations

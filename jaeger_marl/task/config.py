@@ -13,6 +13,11 @@ from ..sim.randomization import Randomization
 MODES = ("root", "pose")
 CLIP_SETS = ("all", "train", "eval")
 
+# A scalar field's annotation -> the values it accepts (numpy scalars too), the type it stores.
+SCALAR_TYPES = {"float": (numbers.Real, float, "a real number"),
+                "int": (numbers.Integral, int, "an integer"),
+                "bool": ((bool, np.bool_), bool, "a bool")}
+
 
 @dataclass
 class TaskConfig:
@@ -105,12 +110,6 @@ class TaskConfig:
         out = asdict(self)
         out["randomization"] = asdict(self.randomization)
         return out
-
-
-# A scalar field's annotation -> the values it accepts (numpy scalars too), the type it stores.
-SCALAR_TYPES = {"float": (numbers.Real, float, "a real number"),
-                "int": (numbers.Integral, int, "an integer"),
-                "bool": ((bool, np.bool_), bool, "a bool")}
 
 
 def check_amplitude_scale(value: float) -> None:
