@@ -557,7 +557,11 @@ def test_scalar_options_stored_as_their_type_and_compile_nothing(tasks):
     cfg = task.config
     assert [type(v) for v in (cfg.amplitude_scale, cfg.gait_period, cfg.lower_history, cfg.hold_upper_default)] \
         == [float, float, int, bool]
+    task.set_curriculum(amplitude_scale=np.float32(0.5), hold_upper_default=np.bool_(False))
+    task.config.amplitude_scale = 1  # a direct assignment is cast as well
+    assert type(task.config.amplitude_scale) is float and type(task.config.hold_upper_default) is bool
     task.step(np.zeros((1, task.robot.num_dof)))
+    task.reset()
     assert {k: set(getattr(kernels, k).signatures) for k in compiled} == compiled
 
 
@@ -566,6 +570,9 @@ def test_scalar_options_stored_as_their_type_and_compile_nothing(tasks):
 def test_scalar_option_of_the_wrong_type_names_it(option, value):
     with pytest.raises(TypeError, match=option):
         TaskConfig(**{option: value})
+    config = TaskConfig()
+    with pytest.raises(TypeError, match=option):
+        setattr(config, option, value)
 
 
 def test_invalid_mode_rejected():

@@ -66,7 +66,6 @@ class TaskConfig:
     nthread: int = 1
 
     def __post_init__(self):
-        self._coerce_scalars()
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         for name in ("lower_history", "upper_history"):
@@ -85,18 +84,18 @@ class TaskConfig:
         check_amplitude_scale(self.amplitude_scale)
         self.randomization = resolve_randomization(self.randomization)
 
-    def _coerce_scalars(self) -> None:
-        """The scalar fields as exactly their annotated Python type. The compiled kernels are
-        specialised on their arguments' types: ``amplitude_scale=1`` or ``hold_upper_default=1``
-        would otherwise compile new kernels (a stall of about 7 s) and add them to the cache."""
-        for f in fields(self):
-            if f.type not in SCALAR_TYPES:
-                continue
-            accepted, stored, what = SCALAR_TYPES[f.type]
-            value = getattr(self, f.name)
+    def __setattr__(self, name: str, value) -> None:
+        """A scalar field is stored as exactly its annotated Python type, at construction and on
+        every later assignment. The compiled kernels are specialised on their arguments' types:
+        ``amplitude_scale=1`` or a numpy float would otherwise compile new kernels (a stall of
+        about 7 s) and add them to the cache."""
+        known = self.__dataclass_fields__.get(name)
+        if known is not None and known.type in SCALAR_TYPES:
+            accepted, stored, what = SCALAR_TYPES[known.type]
             if not isinstance(value, accepted) or (stored is not bool and isinstance(value, bool)):
-                raise TypeError(f"{f.name} must be {what}, got {value!r}")
-            setattr(self, f.name, stored(value))
+                raise TypeError(f"{name} must be {what}, got {value!r}")
+            value = stored(value)
+        super().__setattr__(name, value)
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> "TaskConfig":

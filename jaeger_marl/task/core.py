@@ -197,8 +197,8 @@ class WbcTask:
     def set_curriculum(self, *, amplitude_scale: float, hold_upper_default: bool) -> None:
         """Change the curriculum knobs mid-run; running episodes follow from their next step."""
         check_amplitude_scale(amplitude_scale)
-        self.config.amplitude_scale = float(amplitude_scale)
-        self.config.hold_upper_default = bool(hold_upper_default)
+        self.config.amplitude_scale = amplitude_scale  # TaskConfig checks and casts both
+        self.config.hold_upper_default = hold_upper_default
 
     def seed(self, seed: Optional[int]) -> None:
         """Reseed every random draw (commands, clips, randomisation, pushes) from one seed."""
