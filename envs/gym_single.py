@@ -12,6 +12,7 @@ from typing import Any, Optional
 import gymnasium
 import numpy as np
 
+from jaeger_marl.held import kernel_input
 from jaeger_marl.task import TaskConfig, WbcTask
 
 
@@ -47,9 +48,7 @@ class HumanoidWbcGymEnv(gymnasium.Env):
         return self.task.world_window(self.task.config.lower_history, 0), self._info()
 
     def step(self, action):
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != self.action_space.shape:
-            raise ValueError(f"action: expected shape {self.action_space.shape}, got {action.shape}")
+        action = kernel_input(action, self.action_space.shape, "action")
         if not np.isfinite(action).all():
             raise ValueError("action: contains NaN or inf")
         t = self.task
