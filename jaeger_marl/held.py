@@ -3,7 +3,8 @@
 A kernel that takes a NamedTuple of arrays unboxes every field on every call: for the task's
 80-odd fields that cost 13 µs, more than the work at one world. :func:`hold` wraps the tuple in a
 numba struct once, so each call passes one pointer. Its owner must therefore never rebind an array
-it has handed over; it updates them in place.
+it has handed over; it updates them in place. :func:`compiled_for` then takes a per-step kernel's
+machine code once, so that its calls skip numba's type dispatch.
 
 :func:`kernel_input` checks and, where needed, converts the one array a call brings (actions,
 targets).
@@ -12,7 +13,7 @@ targets).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, types
+from numba import njit, typeof, types
 from numba.experimental import structref
 from numba.extending import overload
 
@@ -49,6 +50,18 @@ def _new_holder_impl(arrays):
 def hold(arrays):
     """A :class:`Held` of ``arrays`` (a NamedTuple of numpy arrays and scalars)."""
     return _new_holder(arrays)
+
+
+def compiled_for(kernel, *args):
+    """``kernel``'s compiled entry point for the types of ``args``: a callable that skips numba's
+    dispatch. The dispatcher types every argument on every call; for a held struct that is a
+    Python-level attribute read, 0.9 of a 1.7 µs call in a tight loop, and several times that
+    after a physics step, with the interpreter's caches cold. A per-step kernel's argument types
+    never change, so they are resolved once here. The entry point does not check them: each call
+    must pass exactly these types (the same held struct, arrays through :func:`kernel_input`,
+    options typed by ``TaskConfig``). Not picklable: its owner rebinds it with its held struct.
+    """
+    return kernel.compile(tuple(typeof(arg) for arg in args))
 
 
 FLOAT64 = np.dtype(np.float64)

@@ -390,7 +390,11 @@ def test_bad_targets_rejected(sims, kind):
 def test_targets_in_any_layout_step_alike_and_compile_nothing(sims, layout):
     """A target array the kernels are not compiled for (a strided view, such as a column slice of
     a larger array, or a read-only one) is converted first: the same step, and no new kernel
-    specialisation, which would stall the step for seconds."""
+    specialisation, which would stall the step for seconds. The converted array has exactly the
+    type the simulator's bound kernel was compiled for, which its entry point does not check."""
+    from numba import typeof
+
+    from jaeger_marl.held import kernel_input
     from jaeger_marl.sim import kernels
 
     reference, other = sims(n=2, seed=3), sims(n=2, seed=3)
@@ -402,6 +406,7 @@ def test_targets_in_any_layout_step_alike_and_compile_nothing(sims, layout):
         given.setflags(write=False)
     reference.step(targets if layout != "float32" else targets.astype(np.float32).astype(np.float64))
     compiled = set(kernels.before_rollout.signatures)  # the one specialisation, now loaded
+    assert typeof(kernel_input(given, targets.shape, "targets")) == typeof(other.targets)
     other.step(given)
     assert set(kernels.before_rollout.signatures) == compiled
     for key, value in snapshot(reference).items():

@@ -24,7 +24,7 @@ import mujoco.rollout
 import numpy as np
 
 from .. import snapshot
-from ..held import hold, kernel_input
+from ..held import compiled_for, hold, kernel_input
 from ..robots.robot import Robot
 from . import kernels
 from .randomization import DYNAMICS_FIELDS, ModelRandomizer, Randomization
@@ -173,6 +173,8 @@ class BatchSim:
             foot_force_adr=np.array([self._sensor(f"{f}_foot_force").start for f in feet]),
             nq=m.nq, nv=m.nv, push_every=self._push_every, policy_dt=self.policy_dt,
             physics_dt=self.dt, max_speed=MAX_SPEED, contact_threshold=CONTACT_THRESHOLD))
+        self._before_rollout = compiled_for(kernels.before_rollout, self._arrays, self.targets, self._head)
+        self._after_rollout = compiled_for(kernels.after_rollout, self._arrays)
 
     # ----------------------------------------------------------------------------------- reset
     def default_qpos(self) -> np.ndarray:
@@ -253,7 +255,7 @@ class BatchSim:
         """Advance every world by one policy step towards joint position ``targets`` [N, dof] (rad)."""
         targets = kernel_input(targets, self.targets.shape, "targets")
         head = (self._head + 1) % self._depth
-        status = kernels.before_rollout(self._arrays, targets, head)
+        status = self._before_rollout(self._arrays, targets, head)
         if status == kernels.NOT_FINITE:
             raise ValueError("targets: contains NaN or inf")
         self._head = head
@@ -262,7 +264,7 @@ class BatchSim:
         self._pool.rollout(self.models, self._datas, self._state, self._control,
                            skip_checks=True, nstep=self.nsub, state=self._traj_state,
                            sensordata=self._traj_sens)
-        if kernels.after_rollout(self._arrays):
+        if self._after_rollout(self._arrays):
             self.reset(np.flatnonzero(self.diverged))
 
     def _apply_pushes(self) -> None:
@@ -306,7 +308,8 @@ class BatchSim:
     # Pickling (SuperSuit's vector envs and subprocess workers copy envs that way): the thread pool
     # cannot be pickled, and the state views would come back as detached copies, so both are rebuilt.
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_pool": None, "_arrays": None}
+        return {**self.__dict__, "_pool": None, "_arrays": None, "_before_rollout": None,
+                "_after_rollout": None}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)

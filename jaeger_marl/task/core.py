@@ -31,7 +31,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .. import snapshot
-from ..held import hold, kernel_input
+from ..held import compiled_for, hold, kernel_input
 from ..robots import Robot, get_robot
 from ..sim import BatchSim
 from . import kernels
@@ -43,6 +43,8 @@ from .rewards import REWARD_NAMES, active_terms
 
 
 CLOCK_TOLERANCE = 1e-9  # s; far above the rounding of summed policy steps, far below a step
+# What _bind_views makes, not pickled: views (their copies would be detached) and kernel bindings.
+_BOUND = ("_arrays", "_prepare_step", "_after_step", "reward_terms", "_flat_ring")
 
 
 def _tuple_getter(indices: list[int]):
@@ -171,6 +173,10 @@ class WbcTask:
             max_roll_pitch=cfg.max_roll_pitch, min_height=cfg.min_base_height * r.base_height,
             max_steps=self.max_steps, clock_tolerance=CLOCK_TOLERANCE,
             air_time_target=cfg.air_time_target, max_contact_force=cfg.max_contact_force * self.weight))
+        self._prepare_step = compiled_for(kernels.prepare_step, self._arrays, self.actions,
+                                          cfg.hold_upper_default)
+        self._after_step = compiled_for(kernels.after_step, self._arrays, cfg.amplitude_scale,
+                                        cfg.hold_upper_default, self._slot)
 
     # ------------------------------------------------------------------------ setup helpers
     def _load_library(self) -> MotionLibrary:
@@ -299,14 +305,14 @@ class WbcTask:
         """
         cfg = self.config
         actions = kernel_input(actions, self.actions.shape, "actions")
-        status = kernels.prepare_step(self._arrays, actions, cfg.hold_upper_default)
+        status = self._prepare_step(self._arrays, actions, cfg.hold_upper_default)
         if status == kernels.NOT_FINITE:
             raise ValueError("actions: contains NaN or inf")
         if status == kernels.COMMANDS_DUE:
             self._advance_commands()
         self.sim.step(self._targets)
         self._slot = (self._slot + 1) % self.history
-        kernels.after_step(self._arrays, cfg.amplitude_scale, cfg.hold_upper_default, self._slot)
+        self._after_step(self._arrays, cfg.amplitude_scale, cfg.hold_upper_default, self._slot)
 
     def _advance_commands(self) -> None:
         """New commands for the worlds due one; a new upper-body clip where the clip has ended."""
@@ -321,7 +327,7 @@ class WbcTask:
         self.sim.close()
 
     def __getstate__(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k not in ("_arrays", "reward_terms", "_flat_ring")}
+        return {k: v for k, v in self.__dict__.items() if k not in _BOUND}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)  # the simulator has rebuilt its own views by now
