@@ -306,7 +306,8 @@ class BatchSim:
             self._pool = None
 
     # Pickling (SuperSuit's vector envs and subprocess workers copy envs that way): the thread pool
-    # cannot be pickled, and the state views would come back as detached copies, so both are rebuilt.
+    # and the kernels' entry points cannot be pickled, and the state views would come back as
+    # detached copies, so all are rebuilt.
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_pool": None, "_arrays": None, "_before_rollout": None,
                 "_after_rollout": None}
