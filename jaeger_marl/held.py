@@ -71,11 +71,13 @@ def kernel_input(value, shape: tuple[int, ...], name: str) -> np.ndarray:
     """``value`` as the array the kernels are compiled for: float64 of ``shape``, C-contiguous,
     aligned and writeable; ``value`` itself, uncopied, when it already is one (a front-end's own
     buffer). Any other layout would make numba compile a new specialisation of the kernel, a
-    stall of about 3 s: a strided view (a column slice of a larger array), a read-only array.
+    stall of about 3 s (a strided view, such as a column slice of a larger array, or a read-only
+    array), and a bound entry point (:func:`compiled_for`) would read it wrongly. An ndarray
+    subclass comes back as a plain ndarray.
     """
     if type(value) is np.ndarray and value.dtype is FLOAT64 and value.shape == shape and value.flags.carray:
         return value
-    array = np.require(value, np.float64, ("C", "A", "W"))
+    array = np.require(value, np.float64, ("C", "A", "W", "E"))
     if array.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {array.shape}")
     return array

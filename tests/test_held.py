@@ -25,17 +25,24 @@ def test_compiled_for_is_the_dispatchers_code_for_those_types():
     assert compiled_for(_weighted_row_sums, values, 3.0) is bound
 
 
+class _Tagged(np.ndarray):
+    """An ndarray subclass, as some libraries hand out."""
+
+
 @pytest.mark.parametrize("given", [
     np.repeat(np.ones((2, 3)), 2, axis=1)[:, ::2],  # strided
     np.ones((2, 3), dtype=np.float32),
     np.broadcast_to(np.ones(3), (2, 3)),  # read-only
     [[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]],
-], ids=["strided", "float32", "read-only", "list"])
+    np.ones((2, 3)).view(_Tagged),
+    np.ones((2, 3), dtype=">f8"),  # float64, but not in the machine's byte order
+], ids=["strided", "float32", "read-only", "list", "subclass", "big-endian"])
 def test_kernel_input_gives_the_one_compiled_layout(given):
     """What a bound kernel's entry point relies on: every accepted input arrives as float64,
     C-contiguous, aligned and writeable, and a conforming array is passed through uncopied."""
     converted = kernel_input(given, (2, 3), "targets")
-    assert typeof(converted) == typeof(np.zeros((2, 3)))
+    assert type(converted) is np.ndarray and typeof(converted) == typeof(np.zeros((2, 3)))
+    assert converted.dtype.isnative
     np.testing.assert_array_equal(converted, np.ones((2, 3)))
     own = np.zeros((2, 3))
     assert kernel_input(own, (2, 3), "targets") is own
