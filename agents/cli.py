@@ -11,29 +11,42 @@ from pathlib import Path
 from .config import available_presets, available_recipes
 
 
-def load_policy(checkpoint_path: str | Path):
-    """(config, actor) from a checkpoint, or from an rsl_rl baseline run's ``policy.pt``; the
-    actor maps an env tensordict to both groups' actions."""
+def load_actor_critic(checkpoint_path: str | Path):
+    """(config, the networks with the checkpoint's weights, each group's observation width) of
+    a MAPPO or distillation checkpoint."""
     from . import checkpoint as ckpt
     from .config import TrainConfig
     from .policy import build_policy
     from .trainer import make_env
 
-    path = Path(checkpoint_path)
-    if path.name == "policy.pt" and (path.parent / "config.json").is_file():
-        from jaeger_marl.robots import get_robot
-
-        from . import rsl_rl_baseline
-
-        cfg = TrainConfig.from_dict(json.loads((path.parent / "config.json").read_text()))
-        return cfg, rsl_rl_baseline.load_actor(path.parent, get_robot(cfg.run.robot), cfg.run.device)
-    state = ckpt.load(path)
+    state = ckpt.load(checkpoint_path)
     cfg = TrainConfig.from_dict(state["config"])
     env = make_env(cfg, num_worlds=1)
     policy = build_policy(env, cfg.model)
+    widths = {g: env.observation_spec[g, "observation"].shape[-1] for g in ("upper", "lower")}
     env.close()
     for name, module in policy.modules().items():
         module.load_state_dict(state["modules"][name])
+    return cfg, policy, widths
+
+
+def _rsl_rl_run(path: Path) -> bool:
+    return path.name == "policy.pt" and (path.parent / "config.json").is_file()
+
+
+def load_policy(checkpoint_path: str | Path):
+    """(config, actor) from a checkpoint, or from an rsl_rl baseline run's ``policy.pt``; the
+    actor maps an env tensordict to both groups' actions."""
+    path = Path(checkpoint_path)
+    if _rsl_rl_run(path):
+        from jaeger_marl.robots import get_robot
+
+        from . import rsl_rl_baseline
+        from .config import TrainConfig
+
+        cfg = TrainConfig.from_dict(json.loads((path.parent / "config.json").read_text()))
+        return cfg, rsl_rl_baseline.load_actor(path.parent, get_robot(cfg.run.robot), cfg.run.device)
+    cfg, policy, _ = load_actor_critic(path)
     return cfg, policy.acting
 
 
@@ -159,6 +172,23 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from jaeger_marl.robots import get_robot
+
+    from .export import export_onnx
+
+    if _rsl_rl_run(Path(args.checkpoint)):
+        raise ValueError(f"{args.checkpoint}: an rsl_rl baseline's policy; export it with rsl_rl's own exporter")
+    cfg, policy, widths = load_actor_critic(args.checkpoint)
+    print(f"exporting {args.checkpoint} ({cfg.run.robot}, {policy.architecture} architecture) to {args.out} ...",
+          flush=True)
+    worst = export_onnx(policy.policy_step(), get_robot(cfg.run.robot), widths["upper"], widths["lower"],
+                        args.out)
+    print(f"wrote {args.out}: onnxruntime's actions match torch's to {worst:.1e} over 50 steps "
+          f"(run it with jaeger_marl.agents.onnx_policy.OnnxPolicy)")
+    return 0
+
+
 FFMPEG_SUFFIXES = (".mp4", ".mkv", ".mov", ".avi", ".webm", ".mpeg", ".mpg", ".wmv")  # imageio's ffmpeg formats
 
 
@@ -234,6 +264,11 @@ def add_commands(sub) -> None:
     distill.add_argument("--seconds", type=float, default=10.0)
     distill.add_argument("--seed", type=int, default=12345)
     distill.set_defaults(func=_distill)
+
+    export = sub.add_parser("export", help="a checkpoint's policy as ONNX, for onnxruntime on the robot")
+    export.add_argument("checkpoint")
+    export.add_argument("--out", default="policy.onnx")
+    export.set_defaults(func=_export)
 
     play = sub.add_parser("play", help="render a checkpoint's policy to a video (headless)")
     play.add_argument("checkpoint")

@@ -1,43 +1,67 @@
-"""The trained dual policy as plain torch, for a robot's 50 Hz loop or a teleoperation client.
+"""The trained policy as plain torch, for a robot's 50 Hz loop or a teleoperation client.
 
-No TensorDict, no distribution objects: one observation step in, joint targets out, with the
-transformer memory kept inside and cleared by :meth:`DeployedPolicy.reset`. It computes exactly
-the deterministic actions of the training modules (the Gaussian means).
+No TensorDict, no distribution objects: one observation step in, joint actions out.
+:class:`PolicyStep` is that step as a module over explicit transformer memory (what
+:mod:`.export` writes to ONNX); :class:`DeployedPolicy` keeps the memory inside and clears it
+with :meth:`DeployedPolicy.reset`. Both compute exactly the deterministic actions of the
+training modules (the Gaussian means), clipped to [-1, 1].
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+from torch import nn
 
 from .networks import LowerActor, MLPActor
+
+
+class PolicyStep(nn.Module):
+    """(upper window [B, U], lower window [B, L], memory, valid) -> (actions [B, ndof] in the
+    robot's joint order, memory', valid'). ``upper=None`` for the single-transformer
+    architecture, whose transformer acts for every joint."""
+
+    def __init__(self, transformer: LowerActor, upper: MLPActor | None = None,
+                 upper_idx: np.ndarray | None = None, lower_idx: np.ndarray | None = None):
+        super().__init__()
+        self.transformer, self.upper = transformer.eval(), None if upper is None else upper.eval()
+        # [upper actions, lower actions][order] puts every action at its joint's index
+        order = np.arange(0) if upper is None else np.argsort(np.concatenate([upper_idx, lower_idx]))
+        self.register_buffer("order", torch.as_tensor(order, dtype=torch.long), persistent=False)
+
+    def initial_memory(self, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+        """An episode's start: no valid memory slot."""
+        shape = self.transformer.transformer.memory_shape()
+        return torch.zeros(batch, *shape), torch.zeros(batch, shape[0], dtype=torch.bool)
+
+    def forward(self, upper_obs: torch.Tensor, lower_obs: torch.Tensor, memory: torch.Tensor,
+                valid: torch.Tensor):
+        loc, _, memory, valid = self.transformer(lower_obs, memory, valid)
+        if self.upper is not None:
+            upper_loc, _ = self.upper(upper_obs)
+            loc = torch.cat([upper_loc, loc], dim=-1)[:, self.order]
+        return loc.clamp(-1.0, 1.0), memory, valid
 
 
 class DeployedPolicy:
     def __init__(self, upper: MLPActor, lower: LowerActor, upper_idx: np.ndarray, lower_idx: np.ndarray,
                  default_pose: np.ndarray, action_scale: float):
-        self.upper, self.lower = upper.eval(), lower.eval()
-        self.upper_idx, self.lower_idx = upper_idx, lower_idx
+        self.step = PolicyStep(lower, upper, upper_idx, lower_idx)
         self.default_pose, self.action_scale = default_pose, action_scale
-        self.actions = np.zeros(len(default_pose), dtype=np.float32)
         self.reset()
 
     def reset(self) -> None:
         """A new episode: forget the memory. Fresh tensors, not an in-place zeroing: the memory
         :meth:`act` leaves is an inference tensor, which cannot be changed outside inference mode."""
-        shape = self.lower.transformer.memory_shape()
-        self._memory = torch.zeros(1, *shape)
-        self._valid = torch.zeros(1, shape[0], dtype=torch.bool)
+        self._memory, self._valid = self.step.initial_memory()
 
     @torch.inference_mode()
     def act(self, upper_obs: np.ndarray, lower_obs: np.ndarray) -> np.ndarray:
         """Actions in [-1, 1] (robot joint order) from the two agents' observation windows."""
-        upper_loc, _ = self.upper(torch.from_numpy(upper_obs)[None])
-        lower_loc, _, self._memory, self._valid = self.lower(torch.from_numpy(lower_obs)[None],
-                                                             self._memory, self._valid)
-        self.actions[self.upper_idx] = upper_loc[0].numpy()
-        self.actions[self.lower_idx] = lower_loc[0].numpy()
-        return np.clip(self.actions, -1.0, 1.0)
+        actions, self._memory, self._valid = self.step(torch.from_numpy(upper_obs)[None],
+                                                       torch.from_numpy(lower_obs)[None],
+                                                       self._memory, self._valid)
+        return actions[0].numpy()
 
     def targets(self, upper_obs: np.ndarray, lower_obs: np.ndarray) -> np.ndarray:
         """PD position targets (rad): default pose + action_scale * action."""

@@ -35,6 +35,7 @@ from torchrl.envs import TensorDictPrimer
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 
 from .config import ModelConfig
+from .deploy import PolicyStep
 from .networks import Critic, LowerActor, MLPActor
 
 GROUPS = ("upper", "lower")
@@ -121,6 +122,12 @@ class ActorCritic:
             idx = torch.as_tensor(self.groups[group], device=loc.device)
             loc, scale = loc[..., idx], scale[..., idx]
         return loc, scale
+
+    def policy_step(self) -> PolicyStep:
+        """The deterministic acting step as one plain torch module (what deployment runs)."""
+        if self.architecture == "single":
+            return PolicyStep(self.nets["whole"])
+        return PolicyStep(self.nets["lower"], self.nets["upper"], self.groups["upper"], self.groups["lower"])
 
     def frozen_copy(self, prefix: str, names: tuple[str, ...] | None = None) -> TensorDictSequential:
         """A companion: frozen copies of the actor networks ``names`` (default all) writing

@@ -27,9 +27,9 @@ from pathlib import Path
 import torch
 
 from jaeger_marl.agents.config import load_config
-from jaeger_marl.agents.deploy import DeployedPolicy
 from jaeger_marl.agents.policy import build_policy
 from jaeger_marl.agents.trainer import MappoRun, make_env
+from deploy import policy_runtimes, seconds_per_step
 
 RESULTS = Path(__file__).with_name("results")
 
@@ -84,22 +84,13 @@ def training_rate(cfg, batches: int, tmp: Path) -> float:
 
 
 def inference_latency(cfg, repeats: int = 2000) -> float:
-    """Seconds per policy step for one robot (batch 1) on one thread, deterministic actions."""
+    """Seconds per policy step for one robot (batch 1) on one thread, deterministic actions,
+    through DeployedPolicy (torch; ``benchmarks/deploy.py`` sets it beside onnxruntime)."""
     previous = torch.get_num_threads()
     torch.set_num_threads(1)
-    env = make_env(cfg, num_worlds=1)
-    task = env.base_env.task
-    policy = build_policy(env, cfg.model)
-    deployed = DeployedPolicy(policy.nets["upper"], policy.nets["lower"], task.robot.upper_idx,
-                              task.robot.lower_idx, task.robot.default_pose, task.robot.action_scale)
-    upper, lower = task.upper_obs[0].copy(), task.lower_obs[0].copy()
-    for _ in range(100):
-        deployed.act(upper, lower)
-    start = time.perf_counter()
-    for _ in range(repeats):
-        deployed.act(upper, lower)
-    latency = (time.perf_counter() - start) / repeats
-    env.close()
+    runtimes, upper, lower, _ = policy_runtimes(cfg)
+    seconds_per_step(runtimes["torch"], upper, lower, 100)
+    latency = seconds_per_step(runtimes["torch"], upper, lower, repeats)
     torch.set_num_threads(previous)
     return latency
 

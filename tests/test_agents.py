@@ -497,6 +497,13 @@ def test_cli_train_eval_play(tmp_path, capsys):
     assert main(["play", ckpt, "--video", str(tmp_path / "odd.mp4"), "--width", "161"]) == 2
     assert "even sides" in capsys.readouterr().err and not (tmp_path / "odd.mp4").exists()
     assert main(["eval", str(tmp_path / "missing.pt")]) == 2
+    onnx_path = tmp_path / "deploy" / "policy.onnx"
+    assert main(["export", ckpt, "--out", str(onnx_path)]) == 0
+    assert "onnxruntime's actions match torch's" in capsys.readouterr().out
+    assert [p.name for p in onnx_path.parent.iterdir()] == ["policy.onnx"]  # no temporary left
+    from jaeger_marl.agents.onnx_policy import OnnxPolicy
+
+    assert OnnxPolicy(onnx_path).joint_names == get_robot("h1").joint_names
 
 
 def test_default_run_directories_never_collide(tmp_path):

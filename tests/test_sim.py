@@ -280,6 +280,23 @@ def test_partial_control_delay_applies_within_a_policy_step(sims):
     assert 0.0 < moved[0.03] < 0.6 * moved[0.02]
 
 
+def test_reset_clears_the_targets_still_in_the_delay(sims):
+    """Targets issued before a reset never act after it: through the delay a reset world holds
+    its start pose, bitwise as a world fresh from construction does, while a world that was not
+    reset still applies what it was sent before."""
+    rnd = only(control_delay=(0.04, 0.04))
+    sim, fresh = sims(n=2, randomization=rnd), sims(n=2, randomization=rnd)
+    sim.step(default_targets(sim) + 0.3)  # both worlds: 0.3 rad pending in the delay
+    sim.reset([1])
+    for _ in range(2):
+        sim.step(default_targets(sim))
+        fresh.step(default_targets(fresh))
+        np.testing.assert_array_equal(sim.joint_pos[1], fresh.joint_pos[1])
+        np.testing.assert_array_equal(sim.torque[1], fresh.torque[1])
+    assert not np.array_equal(sim.torque[0], fresh.torque[0])  # world 0's pending target arrived
+    np.testing.assert_array_equal(sim.delay_substeps, round(0.04 / sim.dt))
+
+
 # --------------------------------------------------------------------------------- pushes
 
 

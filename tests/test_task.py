@@ -3,6 +3,7 @@ curriculum knobs, terminations and input checking."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -246,6 +247,21 @@ def test_root_commands_within_configured_ranges(tasks):
 
     standing = tasks(n=8, standing_probability=1.0, **ranges)
     np.testing.assert_array_equal(standing.command, 0.0)
+
+
+def test_commands_are_the_numbers_of_four_uniform_draws(tasks):
+    """The commands draw the stream that separate uniform draws (vx, vy, yaw rate, standing)
+    drew, so runs seeded before the draws were fused reproduce."""
+    task = tasks(n=6, standing_probability=0.5, randomization="off")
+    cfg, twin = task.config, copy.deepcopy(task.rng)
+    task.reset()
+    twin.integers(len(task.library), size=6)  # the reset's clip draw comes first
+    expected = np.stack([twin.uniform(*cfg.lin_vel_x, 6), twin.uniform(*cfg.lin_vel_y, 6),
+                         twin.uniform(*cfg.yaw_rate, 6)], axis=1)
+    standing = twin.uniform(size=6) < cfg.standing_probability
+    expected[standing] = 0.0
+    assert 0 < standing.sum() < 6  # both kinds of command occur
+    np.testing.assert_array_equal(task.command, expected)
 
 
 def test_commands_resampled_at_the_interval(tasks):

@@ -108,11 +108,9 @@ class BatchSim:
         self.foot_contact = np.zeros((n, 2), dtype=bool)
         self.diverged = np.zeros(n, dtype=bool)
         self.targets = np.zeros((n, robot.num_dof))
-        self.friction = np.zeros(n)
-        self.mass_scale = np.ones((n, m.nbody - 1))
-        self.base_com_offset = np.zeros((n, 3))
-        self.kp_scale = np.ones((n, m.nu))
-        self.kd_scale = np.ones((n, m.nu))
+        self._nominal = self._randomizer.nominal(m)  # what a reset with randomisation off writes
+        for name, value in self._nominal.items():
+            setattr(self, name, np.repeat(np.asarray(value, dtype=float)[None], n, axis=0))
         self._bind_kernel_arrays()
         self.reset()
 
@@ -162,6 +160,7 @@ class BatchSim:
         self._arrays = hold(kernels.SimArrays(
             state=self._state, traj_state=self._traj_state, traj_sens=self._traj_sens,
             control=self._control, target_history=self._history, lag=self._lag,
+            delay_substeps=self.delay_substeps,
             targets=self.targets, expected_time=self._expected_time,
             episode_steps=self.episode_steps, joint_acc=self.joint_acc,
             prev_joint_vel=self._prev_joint_vel, base_lin_vel=self.base_lin_vel,
@@ -194,29 +193,22 @@ class BatchSim:
         """
         ids = self._world if worlds is None else self.world_ids(worlds)
         k, m = len(ids), self.model
-        q = np.broadcast_to(self.default_qpos(), (k, m.nq)) if qpos is None else self._checked(
-            qpos, (k, m.nq), "qpos")
+        if qpos is None:
+            q = np.empty((k, m.nq))
+            q[:] = self.default_qpos()
+        else:
+            q = self._checked(qpos, (k, m.nq), "qpos")
         v = np.zeros((k, m.nv)) if qvel is None else self._checked(qvel, (k, m.nv), "qvel")
-        rnd = self.randomization
+        delay = self.randomization.control_delay
         for j, w in enumerate(ids):
-            for name, value in self._randomizer.sample(m, self.rng).items():
+            # Off, nothing is drawn: the worlds share the nominal model and get its values.
+            drawn = self._randomizer.sample(m, self.rng) if self._randomizer.touches_model else self._nominal
+            for name, value in drawn.items():
                 getattr(self, name)[w] = value
             self._apply_dynamics(w)
-            delay = self.rng.uniform(*rnd.control_delay) if rnd.control_delay else 0.0
-            self.delay_substeps[w] = int(round(delay / self.dt))
+            self.delay_substeps[w] = int(round(self.rng.uniform(*delay) / self.dt)) if delay else 0
             self._write_state(w, q[j], v[j])
-        sub = np.arange(self.nsub)
-        # Substep j applies the newest target issued at least `delay` before it.
-        lag = -((sub[None, :] - self.delay_substeps[ids, None]) // self.nsub)
-        self._lag[ids] = np.clip(lag, 0, self._depth - 1)
-        targets = np.broadcast_to(q[:, 7:], (k, m.nu))
-        for lag in range(self._depth):
-            self._history[((self._head - lag) % self._depth) * self.num_worlds + ids] = targets
-        self.targets[ids] = targets
-        self.episode_steps[ids] = 0
-        self._prev_joint_vel[ids] = self.joint_vel[ids]
-        self.joint_acc[ids] = 0.0
-        kernels.read_sensors(self._arrays)
+        kernels.after_reset(self._arrays, ids, q)
         return ids
 
     def world_ids(self, worlds: Sequence[int] | np.ndarray) -> np.ndarray:
@@ -243,7 +235,7 @@ class BatchSim:
 
     @staticmethod
     def _checked(value, shape, name: str) -> np.ndarray:
-        arr = np.asarray(value, dtype=np.float64)
+        arr = np.ascontiguousarray(value, dtype=np.float64)
         if arr.shape != shape:
             raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
         if not np.isfinite(arr).all():

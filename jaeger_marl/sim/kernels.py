@@ -27,6 +27,7 @@ class SimArrays(NamedTuple):
     control: np.ndarray  # [N, nsub, nu] rollout's input
     target_history: np.ndarray  # [depth * N, nu] ring of issued targets, row = slot * N + world
     lag: np.ndarray  # [N, nsub] policy steps back each substep's target was issued
+    delay_substeps: np.ndarray  # [N] each world's control delay, in physics substeps
     targets: np.ndarray  # [N, nu] the latest issued
     expected_time: np.ndarray  # [N] each world's clock after this step
     episode_steps: np.ndarray  # [N]
@@ -118,6 +119,30 @@ def after_rollout(holder):
         any_diverged |= s.diverged[w]
     read_sensors(holder)
     return any_diverged
+
+
+@njit(cache=True)
+def after_reset(holder, ids, start_qpos):
+    """The bookkeeping of worlds ``ids`` whose start states ``start_qpos`` [k, nq] were just
+    written: every slot of their target ring holds the start pose (so no stale target acts
+    through the delay), each substep's lag follows the world's delay, counters and accelerations
+    start at zero; then the sensors are read."""
+    s = holder.arrays
+    n, nsub = s.targets.shape[0], s.lag.shape[1]
+    depth = s.target_history.shape[0] // n
+    v0 = 1 + s.nq
+    for j in range(ids.size):
+        w = ids[j]
+        # Substep j applies the newest target issued at least `delay` substeps before it.
+        for sub in range(nsub):
+            s.lag[w, sub] = min(max(-((sub - s.delay_substeps[w]) // nsub), 0), depth - 1)
+        for slot in range(depth):
+            s.target_history[slot * n + w] = start_qpos[j, 7:]
+        s.targets[w] = start_qpos[j, 7:]
+        s.episode_steps[w] = 0
+        s.prev_joint_vel[w] = s.state[w, v0 + 6:v0 + s.nv]
+        s.joint_acc[w] = 0.0
+    read_sensors(holder)
 
 
 @njit(cache=True)

@@ -85,18 +85,25 @@ class ModelRandomizer:
         return any(r is not None for r in (c.friction, c.base_com_offset, c.link_mass_scale,
                                            c.kp_scale, c.kd_scale))
 
+    def nominal(self, model: mujoco.MjModel) -> dict[str, Any]:
+        """The unrandomised robot's values of what :meth:`sample` draws (factor 1, offset 0)."""
+        return {"friction": float(self._friction.max()), "mass_scale": np.ones(model.nbody - 1),
+                "base_com_offset": np.zeros(3), "kp_scale": np.ones(model.nu), "kd_scale": np.ones(model.nu)}
+
     def sample(self, model: mujoco.MjModel, rng: np.random.Generator) -> dict[str, Any]:
-        """Draw one world's dynamics (nominal = factor 1 / offset 0 where a term is off)."""
-        c = self.config
-        nbody, nu = model.nbody, model.nu
-        mass_scale = rng.uniform(*c.link_mass_scale, size=nbody - 1) if c.link_mass_scale else np.ones(nbody - 1)
-        return {
-            "friction": rng.uniform(*c.friction) if c.friction else float(self._friction.max()),
-            "mass_scale": mass_scale,
-            "base_com_offset": rng.uniform(*c.base_com_offset, size=3) if c.base_com_offset else np.zeros(3),
-            "kp_scale": rng.uniform(*c.kp_scale, size=nu) if c.kp_scale else np.ones(nu),
-            "kd_scale": rng.uniform(*c.kd_scale, size=nu) if c.kd_scale else np.ones(nu),
-        }
+        """Draw one world's dynamics; a term that is off keeps its nominal value and draws nothing."""
+        c, drawn = self.config, self.nominal(model)
+        if c.link_mass_scale:
+            drawn["mass_scale"] = rng.uniform(*c.link_mass_scale, size=model.nbody - 1)
+        if c.friction:
+            drawn["friction"] = rng.uniform(*c.friction)
+        if c.base_com_offset:
+            drawn["base_com_offset"] = rng.uniform(*c.base_com_offset, size=3)
+        if c.kp_scale:
+            drawn["kp_scale"] = rng.uniform(*c.kp_scale, size=model.nu)
+        if c.kd_scale:
+            drawn["kd_scale"] = rng.uniform(*c.kd_scale, size=model.nu)
+        return drawn
 
     def write(self, model: mujoco.MjModel, drawn: dict[str, Any]) -> None:
         """Set ``model``'s dynamics to the nominal values modified by ``drawn``."""

@@ -285,11 +285,15 @@ class WbcTask:
         return ids
 
     def _sample_commands(self, ids: np.ndarray) -> None:
-        cfg, k = self.config, ids.size
-        cmd = np.stack([self.rng.uniform(*cfg.lin_vel_x, k), self.rng.uniform(*cfg.lin_vel_y, k),
-                        self.rng.uniform(*cfg.yaw_rate, k)], axis=1)
-        cmd[self.rng.uniform(size=k) < cfg.standing_probability] = 0.0
-        self.command[ids] = cmd
+        """Each world's (vx, vy, yaw rate) uniform in its ranges, or zero ("stand still") with
+        ``standing_probability``. One generator call gives the numbers that four ``uniform``
+        calls (vx, vy, yaw rate, standing) gave: after a physics step each numpy call costs µs."""
+        cfg = self.config
+        low, high = np.array([cfg.lin_vel_x, cfg.lin_vel_y, cfg.yaw_rate]).T[:, :, None]
+        u = self.rng.random((4, ids.size))
+        cmd = low + (high - low) * u[:3]
+        cmd[:, u[3] < cfg.standing_probability] = 0.0
+        self.command[ids] = cmd.T
 
     def _scaled(self, dof: np.ndarray) -> np.ndarray:
         """Reference amplitude curriculum: default + scale * (clip - default)."""

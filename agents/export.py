@@ -1,0 +1,81 @@
+"""Export a trained policy's 50 Hz step to ONNX, checked against torch before it is kept.
+
+The file holds :class:`~.deploy.PolicyStep`'s graph for a batch of one: inputs ``upper_obs``
+[1, U] and ``lower_obs`` [1, L] (the agents' observation windows), ``memory`` [1, M, blocks, D]
+and ``memory_valid`` [1, M]; outputs ``actions`` [1, ndof] (robot joint order, in [-1, 1]),
+``memory_out`` and ``memory_valid_out``, which the next step takes as its memory. Metadata
+(key ``jaeger_marl``, JSON) names the robot, its joint order, default pose and action scale and
+the sizes, so that :class:`~.onnx_policy.OnnxPolicy` needs nothing else.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import logging
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from jaeger_marl.atomic import atomic_path
+from jaeger_marl.robots import Robot
+
+from .deploy import PolicyStep
+from .onnx_policy import INPUTS, METADATA_KEY, OUTPUTS, OnnxPolicy
+
+# The largest |action| difference to torch accepted. Both run float32 and sum in different orders:
+# on strongly non-linear weights each strays from a float64 reference by up to about 2e-4.
+# A wrong operator strays by tenths.
+TOLERANCE = 1e-3
+
+
+def export_onnx(step: PolicyStep, robot: Robot, upper_obs: int, lower_obs: int, path: str | Path,
+                *, check_steps: int = 50, seed: int = 0) -> float:
+    """Write ``step`` to ``path`` and return the largest action difference between onnxruntime
+    and torch over ``check_steps`` chained steps of random observations (memory carried, one
+    episode start half-way). A file whose difference exceeds :data:`TOLERANCE` is not kept."""
+    if importlib.util.find_spec("onnxscript") is None:  # torch's exporter builds the graph with it
+        raise ImportError("ONNX export needs the [deploy] extra: pip install 'jaeger-marl[deploy]'")
+    step = step.eval()
+    memory, valid = step.initial_memory()
+    example = (torch.zeros(1, upper_obs), torch.zeros(1, lower_obs), memory, valid)
+    meta = {"robot": robot.name, "joint_names": list(robot.joint_names),
+            "default_pose": robot.default_pose.tolist(), "action_scale": float(robot.action_scale),
+            "upper_obs": upper_obs, "lower_obs": lower_obs, "memory_shape": list(memory.shape[1:])}
+    exporter_log = logging.getLogger("torch.onnx")
+    level = exporter_log.level
+    exporter_log.setLevel(logging.ERROR)  # its notes on its own internals (absent torchvision ops)
+    try:
+        with warnings.catch_warnings(), torch.no_grad():
+            warnings.simplefilter("ignore")
+            program = torch.onnx.export(step, example, dynamo=True, verbose=False,
+                                        input_names=list(INPUTS), output_names=list(OUTPUTS))
+    finally:
+        exporter_log.setLevel(level)
+    program.model.metadata_props[METADATA_KEY] = json.dumps(meta)
+    with atomic_path(path) as tmp:
+        program.save(str(tmp))
+        worst = _largest_difference(step, OnnxPolicy(tmp), check_steps, seed)
+        if not worst <= TOLERANCE:
+            raise RuntimeError(f"the exported graph's actions differ from torch's by {worst:.2e} "
+                               f"(> {TOLERANCE:g}); {path} not written")
+    return worst
+
+
+def _largest_difference(step: PolicyStep, exported: OnnxPolicy, steps: int, seed: int) -> float:
+    generator = torch.Generator().manual_seed(seed)
+    sizes = exported.metadata["upper_obs"], exported.metadata["lower_obs"]
+    memory, valid = step.initial_memory()
+    worst = 0.0
+    with torch.inference_mode():
+        for k in range(steps):
+            if k == steps // 2:  # an episode start must clear both memories alike
+                memory, valid = step.initial_memory()
+                exported.reset()
+            upper, lower = (torch.randn(1, size, generator=generator) for size in sizes)
+            actions, memory, valid = step(upper, lower, memory, valid)
+            onnx_actions = exported.act(upper[0].numpy(), lower[0].numpy())
+            worst = max(worst, float(np.abs(onnx_actions - actions[0].numpy()).max()))
+    return worst

@@ -1,0 +1,75 @@
+"""A policy exported by ``jaeger-marl export`` (:mod:`.export`), run by onnxruntime.
+
+Needs only numpy and onnxruntime (the ``[deploy]`` extra), not torch: what a robot computer
+runs. The API is :class:`~.deploy.DeployedPolicy`'s: ``act`` / ``targets`` take one step's two
+observation windows and keep the transformer memory inside; ``reset`` starts an episode. The
+file's metadata carries the robot's joint order, default pose and action scale.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+METADATA_KEY = "jaeger_marl"
+INPUTS = ("upper_obs", "lower_obs", "memory", "memory_valid")
+OUTPUTS = ("actions", "memory_out", "memory_valid_out")
+
+
+class OnnxPolicy:
+    """``path``: an exported ``.onnx`` file; ``threads``: onnxruntime's intra-op threads (one
+    suits a batch of one next to a control loop)."""
+
+    def __init__(self, path: str | Path, threads: int = 1):
+        try:
+            import onnxruntime
+        except ImportError as exc:
+            raise ImportError("OnnxPolicy needs onnxruntime: pip install 'jaeger-marl[deploy]'") from exc
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"exported policy not found: {path}")
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
+        try:
+            self._session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        except Exception as exc:
+            raise ValueError(f"{path}: not a readable ONNX model ({exc})") from exc
+        meta = self._session.get_modelmeta().custom_metadata_map
+        if METADATA_KEY not in meta:
+            raise ValueError(f"{path}: not exported by jaeger-marl export (no {METADATA_KEY!r} metadata)")
+        self.metadata = json.loads(meta[METADATA_KEY])
+        self.robot = self.metadata["robot"]
+        self.joint_names = tuple(self.metadata["joint_names"])
+        self.default_pose = np.asarray(self.metadata["default_pose"])
+        self.action_scale = float(self.metadata["action_scale"])
+        self._sizes = {"upper_obs": self.metadata["upper_obs"], "lower_obs": self.metadata["lower_obs"]}
+        # the graph keeps only the inputs it reads (the single architecture has no upper MLP)
+        self._inputs = {i.name for i in self._session.get_inputs()}
+        self.reset()
+
+    def reset(self) -> None:
+        """A new episode: no valid memory slot."""
+        length, blocks, width = self.metadata["memory_shape"]
+        self._feeds = {"memory": np.zeros((1, length, blocks, width), dtype=np.float32),
+                       "memory_valid": np.zeros((1, length), dtype=bool)}
+
+    def act(self, upper_obs: np.ndarray, lower_obs: np.ndarray) -> np.ndarray:
+        """Actions in [-1, 1] (robot joint order) from the two agents' observation windows."""
+        for name, value in (("upper_obs", upper_obs), ("lower_obs", lower_obs)):
+            array = np.asarray(value, dtype=np.float32)
+            if array.shape != (self._sizes[name],):
+                raise ValueError(f"{name}: expected shape ({self._sizes[name]},), got {array.shape}")
+            if not np.isfinite(array).all():
+                raise ValueError(f"{name}: contains NaN or inf")
+            if name in self._inputs:
+                self._feeds[name] = array[None]
+        actions, memory, valid = self._session.run(
+            OUTPUTS, {k: v for k, v in self._feeds.items() if k in self._inputs})
+        self._feeds["memory"], self._feeds["memory_valid"] = memory, valid
+        return actions[0]
+
+    def targets(self, upper_obs: np.ndarray, lower_obs: np.ndarray) -> np.ndarray:
+        """PD position targets (rad): default pose + action_scale * action."""
+        return self.default_pose + self.action_scale * self.act(upper_obs, lower_obs)

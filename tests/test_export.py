@@ -1,0 +1,134 @@
+"""ONNX export: onnxruntime acts as the torch policy does, the file describes its robot, a graph
+that strays from torch is not kept, and bad input is named."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from jaeger_marl.agents import export
+from jaeger_marl.agents.deploy import DeployedPolicy
+from jaeger_marl.agents.onnx_policy import OnnxPolicy
+from jaeger_marl.agents.policy import build_policy
+from jaeger_marl.agents.trainer import make_env
+from train_fixtures import tiny_config
+
+
+def trained_like(recipe: str = "rl", *extra: str):
+    """(env, policy, observation widths): tiny networks moved well away from their
+    initialisation, so that the memory and every layer shape the actions."""
+    torch.manual_seed(0)
+    cfg = tiny_config(*extra, recipe=recipe)
+    env = make_env(cfg, num_worlds=1)
+    policy = build_policy(env, cfg.model)
+    for net in policy.nets.values():
+        for p in net.parameters():
+            p.data.add_(0.1 * torch.randn_like(p))
+    widths = {g: env.observation_spec[g, "observation"].shape[-1] for g in ("upper", "lower")}
+    return env, policy, widths
+
+
+def exported(policy, env, widths, path):
+    robot = env.base_env.task.robot
+    worst = export.export_onnx(policy.policy_step(), robot, widths["upper"], widths["lower"], path)
+    return worst, OnnxPolicy(path)
+
+
+def test_onnxruntime_acts_as_the_deployed_policy_across_episode_resets(tmp_path):
+    env, policy, widths = trained_like("rl", "task.episode_length_s=0.3")
+    task, robot = env.base_env.task, env.base_env.task.robot
+    worst_check, onnx_policy = exported(policy, env, widths, tmp_path / "policy.onnx")
+    assert worst_check < export.TOLERANCE
+    assert onnx_policy.robot == robot.name and onnx_policy.joint_names == robot.joint_names
+    np.testing.assert_array_equal(onnx_policy.default_pose, robot.default_pose)
+    assert onnx_policy.action_scale == robot.action_scale
+    deployed = DeployedPolicy(policy.nets["upper"], policy.nets["lower"], robot.upper_idx,
+                              robot.lower_idx, robot.default_pose, robot.action_scale)
+    td, resets, worst, moved = env.reset(), 0, 0.0, 0.0
+    for _ in range(40):
+        upper, lower = task.upper_obs[0].copy(), task.lower_obs[0].copy()
+        expected = deployed.targets(upper, lower)
+        targets = onnx_policy.targets(upper, lower)
+        worst = max(worst, float(np.abs(targets - expected).max()))
+        moved = max(moved, float(np.abs(targets - robot.default_pose).max()))
+        assert np.abs(targets - robot.default_pose).max() <= robot.action_scale * (1 + 1e-6)  # clipped
+        actions = (expected - robot.default_pose) / robot.action_scale
+        for g, idx in (("upper", robot.upper_idx), ("lower", robot.lower_idx)):
+            td[g, "action"] = torch.as_tensor(actions[idx], dtype=torch.float32).view(1, 1, -1)
+        td, following = env.step_and_maybe_reset(td)
+        if td["next", "done"].any():
+            deployed.reset()
+            onnx_policy.reset()
+            resets += 1
+        td = following
+    env.close()
+    assert resets >= 2 and worst < 1e-4 and moved > 0.05
+
+
+def test_the_single_transformer_architecture_exports_too(tmp_path):
+    env, policy, widths = trained_like("jaeger-single")
+    _, onnx_policy = exported(policy, env, widths, tmp_path / "single.onnx")
+    step = policy.policy_step()
+    memory, valid = step.initial_memory()
+    rng = np.random.default_rng(0)
+    with torch.inference_mode():
+        for _ in range(5):
+            upper, lower = (rng.standard_normal(widths[g]).astype(np.float32) for g in ("upper", "lower"))
+            actions, memory, valid = step(torch.from_numpy(upper)[None], torch.from_numpy(lower)[None],
+                                          memory, valid)
+            np.testing.assert_allclose(onnx_policy.act(upper, lower), actions[0].numpy(), atol=1e-4)
+    env.close()
+
+
+def test_a_graph_that_strays_from_torch_is_not_kept(tmp_path, monkeypatch):
+    env, policy, widths = trained_like()
+    monkeypatch.setattr(export, "TOLERANCE", 0.0)  # float32 reassociation alone now fails it
+    with pytest.raises(RuntimeError, match="differ from torch"):
+        exported(policy, env, widths, tmp_path / "policy.onnx")
+    assert list(tmp_path.iterdir()) == []  # neither the file nor a temporary
+    env.close()
+
+
+def test_bad_input_and_foreign_files_are_named(tmp_path):
+    env, policy, widths = trained_like()
+    _, onnx_policy = exported(policy, env, widths, tmp_path / "policy.onnx")
+    env.close()
+    upper, lower = np.zeros(widths["upper"]), np.zeros(widths["lower"])
+    with pytest.raises(ValueError, match=r"upper_obs: expected shape \(%d,\)" % widths["upper"]):
+        onnx_policy.act(upper[:-1], lower)
+    with pytest.raises(ValueError, match="lower_obs: contains NaN"):
+        onnx_policy.act(upper, np.full_like(lower, np.nan))
+    with pytest.raises(FileNotFoundError, match="missing.onnx"):
+        OnnxPolicy(tmp_path / "missing.onnx")
+    (tmp_path / "junk.onnx").write_bytes(b"not a model")
+    with pytest.raises(ValueError, match="junk.onnx: not a readable ONNX model"):
+        OnnxPolicy(tmp_path / "junk.onnx")
+    foreign = onnx.helper.make_model(onnx.helper.make_graph(
+        [onnx.helper.make_node("Identity", ["x"], ["y"])], "g",
+        [onnx.helper.make_tensor_value_info("x", onnx.TensorProto.FLOAT, [1])],
+        [onnx.helper.make_tensor_value_info("y", onnx.TensorProto.FLOAT, [1])]))
+    onnx.save(foreign, tmp_path / "foreign.onnx")
+    with pytest.raises(ValueError, match="not exported by jaeger-marl export"):
+        OnnxPolicy(tmp_path / "foreign.onnx")
+
+
+def test_the_runtime_needs_neither_torch_nor_the_training_side(tmp_path):
+    env, policy, widths = trained_like()
+    exported(policy, env, widths, tmp_path / "policy.onnx")
+    env.close()
+    code = f"""
+import sys, numpy as np
+from jaeger_marl.agents.onnx_policy import OnnxPolicy
+p = OnnxPolicy({str(tmp_path / 'policy.onnx')!r})
+a = p.act(np.zeros({widths['upper']}), np.zeros({widths['lower']}))
+assert a.shape == (len(p.joint_names),) and np.isfinite(a).all()
+print(sorted(m for m in ("torch", "torchrl", "tensordict") if m in sys.modules))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
