@@ -131,23 +131,24 @@ def standing_state(sim: BatchSim) -> np.ndarray:
     return np.tile(state, (sim.num_worlds, 1))
 
 
-class SimStepTimer:
-    """Adds up the time of a BatchSim's ``step`` calls (physics plus BatchSim's bookkeeping), so a
-    row can say how much of its step is physics and whether that physics ran slower than in the
-    BatchSim row: work between steps evicts MuJoCo's data from the caches, and on a shared host
-    mere time away from the physics costs too (the idle-gap row)."""
+class CallTimer:
+    """Adds up the time of ``owner.method``'s calls. On a BatchSim's ``step`` (physics plus
+    BatchSim's bookkeeping) it lets a row say how much of its step is physics and whether that
+    physics ran slower than in the BatchSim row: work between steps evicts MuJoCo's data from the
+    caches, and on a shared host mere time away from the physics costs too (the idle-gap row)."""
 
-    def __init__(self, sim: BatchSim):
+    def __init__(self, owner, method: str = "step"):
         self.restart()
-        inner = sim.step
+        inner = getattr(owner, method)
 
-        def timed(targets):
+        def timed(*args, **kwargs):
             start = time.perf_counter()
-            inner(targets)
+            out = inner(*args, **kwargs)
             self.seconds += time.perf_counter() - start
             self.calls += 1
+            return out
 
-        sim.step = timed
+        setattr(owner, method, timed)
 
     def restart(self) -> None:
         self.seconds, self.calls = 0.0, 0
@@ -157,15 +158,18 @@ class SimStepTimer:
 
 
 class EnvStepSplit:
-    """An env row's steps split into its BatchSim.step calls and the env's own work, timed from
-    the end of the warm-up (means over the timed rounds, like the BatchSim row's note)."""
+    """An env row's steps split into its BatchSim.step calls and the env's own work, and how much
+    of that the task's resets took, timed from the end of the warm-up (means over the timed
+    rounds, like the BatchSim row's note)."""
 
-    def __init__(self, sim: BatchSim):
-        self.sim_steps = SimStepTimer(sim)
+    def __init__(self, task):
+        self.sim_steps = CallTimer(task.sim, "step")
+        self.resets = CallTimer(task, "reset")
         self.restart()
 
     def restart(self) -> None:
         self.sim_steps.restart()
+        self.resets.restart()
         self.env_seconds, self.steps = 0.0, 0
 
     def add(self, seconds: float) -> None:
@@ -173,8 +177,10 @@ class EnvStepSplit:
         self.steps += 1
 
     def note(self) -> str:
-        own = (self.env_seconds - self.sim_steps.seconds) / max(1, self.steps) * 1e6
-        return f"mean per step: {self.sim_steps.mean_us():.0f} µs in BatchSim.step, {own:.0f} µs the env's own work"
+        per_step = 1e6 / max(1, self.steps)
+        own = (self.env_seconds - self.sim_steps.seconds) * per_step
+        return (f"mean per step: {self.sim_steps.mean_us():.0f} µs in BatchSim.step, {own:.0f} µs the env's "
+                f"own work ({self.resets.seconds * per_step:.0f} µs of it resets)")
 
 
 def resets_note(sim: BatchSim, count: dict[str, int]) -> str:
@@ -257,7 +263,7 @@ def batchsim_step(setup: Setup, idle_gap: float = 0.0) -> Stepper:
     sim = setup.sim
     fall_height = FALL_FRACTION * sim.robot.base_height
     count = {"steps": 0, "resets": 0}
-    sim_steps = SimStepTimer(sim)
+    sim_steps = CallTimer(sim, "step")
 
     def step() -> int:
         sim.step(setup.targets[count["steps"] % len(setup.targets)])
@@ -316,7 +322,7 @@ def torchrl_env_step(setup: Setup, transformed: bool = False) -> Stepper:
     bank = {g: torch.as_tensor(actions[:, :, idx], dtype=torch.float32).unsqueeze(2)
             for g, idx in base.groups.items()}
     state = {"td": env.reset(), "steps": 0}
-    split = EnvStepSplit(base.task.sim)
+    split = EnvStepSplit(base.task)
 
     def step() -> int:
         start = time.perf_counter()
@@ -344,7 +350,7 @@ def pettingzoo_env_step(setup: Setup) -> Stepper:
             for k in range(TARGET_BANK)]
     count = {"steps": 0, "resets": 0}
     sim = env.task.sim
-    split = EnvStepSplit(sim)
+    split = EnvStepSplit(env.task)
 
     def step() -> int:
         start = time.perf_counter()
