@@ -471,7 +471,7 @@ def test_pose_evaluation_stops_scoring_a_robot_when_its_clip_ends(monkeypatch):
     assert result["E_lower_j"] == pytest.approx((sums / frames).mean())
 
 
-def test_cli_train_eval_play(tmp_path, capsys):
+def test_cli_train_eval_play_export(tmp_path, capsys, monkeypatch):
     from jaeger_marl.cli import main
 
     run_dir = tmp_path / "run"
@@ -504,6 +504,11 @@ def test_cli_train_eval_play(tmp_path, capsys):
     from jaeger_marl.agents.onnx_policy import OnnxPolicy
 
     assert OnnxPolicy(onnx_path).joint_names == get_robot("h1").joint_names
+    from jaeger_marl.agents import export
+
+    monkeypatch.setattr(export.importlib.util, "find_spec", lambda name: None)  # as without [deploy]
+    assert main(["export", ckpt, "--out", str(tmp_path / "other.onnx")]) == 2
+    assert "needs the [deploy] extra" in capsys.readouterr().err and not (tmp_path / "other.onnx").exists()
 
 
 def test_default_run_directories_never_collide(tmp_path):
