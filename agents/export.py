@@ -26,8 +26,8 @@ from .deploy import PolicyStep
 from .onnx_policy import INPUTS, METADATA_KEY, OUTPUTS, OnnxPolicy
 
 # The largest |action| difference to torch accepted. Both run float32 and sum in different orders:
-# on strongly non-linear weights each strays from a float64 reference by up to about 2e-4.
-# A wrong operator strays by tenths.
+# on strongly non-linear weights torch strays from a float64 reference by up to 5e-4 and
+# onnxruntime by up to 7e-4 (docs/training.md).
 TOLERANCE = 1e-3
 
 
