@@ -44,9 +44,11 @@ class PolicyStep(nn.Module):
 
 
 class DeployedPolicy:
-    def __init__(self, upper: MLPActor, lower: LowerActor, upper_idx: np.ndarray, lower_idx: np.ndarray,
-                 default_pose: np.ndarray, action_scale: float):
-        self.step = PolicyStep(lower, upper, upper_idx, lower_idx)
+    """``step`` (``ActorCritic.policy_step()``) with its memory kept inside, for one robot whose
+    PD targets are ``default_pose + action_scale * action``."""
+
+    def __init__(self, step: PolicyStep, default_pose: np.ndarray, action_scale: float):
+        self.step = step.eval()
         self.default_pose, self.action_scale = default_pose, action_scale
         self.reset()
 

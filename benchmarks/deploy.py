@@ -45,8 +45,7 @@ def policy_runtimes(cfg, onnx_path: Path | None = None):
     policy = build_policy(env, cfg.model)
     upper, lower = task.upper_obs[0].copy(), task.lower_obs[0].copy()
     env.close()
-    runtimes = {"torch": DeployedPolicy(policy.nets["upper"], policy.nets["lower"], robot.upper_idx,
-                                        robot.lower_idx, robot.default_pose, robot.action_scale).act}
+    runtimes = {"torch": DeployedPolicy(policy.policy_step(), robot.default_pose, robot.action_scale).act}
     worst = None
     if onnx_path is not None:
         worst = export_onnx(policy.policy_step(), robot, upper.size, lower.size, onnx_path)

@@ -351,23 +351,24 @@ def test_overrides_reach_the_task():
     env.close()
 
 
-def test_deployed_policy_acts_as_the_training_modules_across_episode_resets():
+@pytest.mark.parametrize("recipe", ["rl", "jaeger-single"])
+def test_deployed_policy_acts_as_the_training_modules_across_episode_resets(recipe):
     """DeployedPolicy (plain torch, its own memory) gives the deterministic actions of the
-    training modules step by step, and its reset() after acting starts a new episode cleanly."""
+    training modules step by step, for both architectures (each joint's action in its place),
+    and its reset() after acting starts a new episode cleanly."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from jaeger_marl.agents.deploy import DeployedPolicy
 
     torch.manual_seed(0)
-    cfg = tiny_config("task.episode_length_s=0.3")
+    cfg = tiny_config("task.episode_length_s=0.3", recipe=recipe)
     env = make_env(cfg, num_worlds=1)
     task, robot = env.base_env.task, env.base_env.task.robot
     policy = build_policy(env, cfg.model)
     for net in policy.nets.values():  # weights far from the initialisation, so memory matters
         for p in net.parameters():
             p.data.add_(0.3 * torch.randn_like(p))
-    deployed = DeployedPolicy(policy.nets["upper"], policy.nets["lower"], robot.upper_idx,
-                              robot.lower_idx, robot.default_pose, robot.action_scale)
+    deployed = DeployedPolicy(policy.policy_step(), robot.default_pose, robot.action_scale)
     td, resets, worst = env.reset(), 0, 0.0
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(40):

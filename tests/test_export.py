@@ -47,8 +47,7 @@ def test_onnxruntime_acts_as_the_deployed_policy_across_episode_resets(tmp_path)
     assert onnx_policy.robot == robot.name and onnx_policy.joint_names == robot.joint_names
     np.testing.assert_array_equal(onnx_policy.default_pose, robot.default_pose)
     assert onnx_policy.action_scale == robot.action_scale
-    deployed = DeployedPolicy(policy.nets["upper"], policy.nets["lower"], robot.upper_idx,
-                              robot.lower_idx, robot.default_pose, robot.action_scale)
+    deployed = DeployedPolicy(policy.policy_step(), robot.default_pose, robot.action_scale)
     td, resets, worst, moved = env.reset(), 0, 0.0, 0.0
     for _ in range(40):
         upper, lower = task.upper_obs[0].copy(), task.lower_obs[0].copy()
