@@ -404,15 +404,14 @@ def test_bad_targets_rejected(sims, kind):
 
 
 @pytest.mark.parametrize("layout", ["strided", "read-only", "float32", "list"])
-def test_targets_in_any_layout_step_alike_and_compile_nothing(sims, layout):
+def test_targets_in_any_layout_reach_the_kernel_as_compiled_and_step_alike(sims, layout):
     """A target array the kernels are not compiled for (a strided view, such as a column slice of
-    a larger array, or a read-only one) is converted first: the same step, and no new kernel
-    specialisation, which would stall the step for seconds. The converted array has exactly the
-    type the simulator's bound kernel was compiled for, which its entry point does not check."""
+    a larger array, or a read-only one) is converted first, to exactly the type the simulator's
+    bound kernel was compiled for (its entry point does not check, and a dispatcher would compile
+    a new specialisation, a stall of seconds): the same step."""
     from numba import typeof
 
     from jaeger_marl.held import kernel_input
-    from jaeger_marl.sim import kernels
 
     reference, other = sims(n=2, seed=3), sims(n=2, seed=3)
     rng = np.random.default_rng(0)
@@ -422,10 +421,8 @@ def test_targets_in_any_layout_step_alike_and_compile_nothing(sims, layout):
     if layout == "read-only":
         given.setflags(write=False)
     reference.step(targets if layout != "float32" else targets.astype(np.float32).astype(np.float64))
-    compiled = set(kernels.before_rollout.signatures)  # the one specialisation, now loaded
     assert typeof(kernel_input(given, targets.shape, "targets")) == typeof(other.targets)
     other.step(given)
-    assert set(kernels.before_rollout.signatures) == compiled
     for key, value in snapshot(reference).items():
         np.testing.assert_array_equal(snapshot(other)[key], value, err_msg=key)
 

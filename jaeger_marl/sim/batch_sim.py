@@ -36,6 +36,8 @@ CONTACT_THRESHOLD = 1.0  # N of vertical force for a foot to count as in contact
 # Arrays the simulator owned before its step moved into kernels: derived ones, which checkpoints
 # written then still hold, and which are skipped when they are loaded.
 RETIRED_STATE = ("_rows", "_imu_pos")
+# Not pickled, made again on unpickling: the thread pool, the held kernel arrays and their bindings.
+_REBUILT = ("_pool", "_arrays", "_before_rollout", "_after_rollout")
 
 
 class BatchSim:
@@ -301,8 +303,7 @@ class BatchSim:
     # and the kernels' entry points cannot be pickled, and the state views would come back as
     # detached copies, so all are rebuilt.
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_pool": None, "_arrays": None, "_before_rollout": None,
-                "_after_rollout": None}
+        return {k: v for k, v in self.__dict__.items() if k not in _REBUILT}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
