@@ -49,10 +49,13 @@ class HumanoidWbcGymEnv(gymnasium.Env):
 
     def step(self, action):
         action = kernel_input(action, self.action_space.shape, "action")
-        if not np.isfinite(action).all():
-            raise ValueError("action: contains NaN or inf")
         t = self.task
-        t.step(action[None])
+        try:
+            t.step(action[None])
+        except ValueError:  # NaN or inf (the shape is checked above); the task changed nothing
+            if np.isfinite(action).all():  # some other error: let it through as raised
+                raise
+            raise ValueError("action: contains NaN or inf") from None
         return (t.world_window(t.config.lower_history, 0), float(t.reward[0]), bool(t.terminated[0]),
                 bool(t.truncated[0]), self._info())
 

@@ -88,12 +88,16 @@ def test_episode_ends(make):
         assert not terminated and truncated == (step == 10)
 
 
-@pytest.mark.parametrize("bad,match", [(np.zeros(18), "shape"), (np.full(19, np.nan), "NaN")])
-def test_bad_action_rejected(make, bad, match):
+@pytest.mark.parametrize("bad,match", [(np.zeros(18), r"^action: expected shape \(19,\)"),
+                                       (np.full(19, np.nan), r"^action: contains NaN or inf$")])
+def test_bad_action_rejected_and_changes_nothing(make, bad, match):
     env = make()
     env.reset(seed=0)
+    before = env.task.sim.physics_state.copy(), env.task.steps.copy()
     with pytest.raises(ValueError, match=match):
         env.step(bad)
+    np.testing.assert_array_equal(env.task.sim.physics_state, before[0])
+    np.testing.assert_array_equal(env.task.steps, before[1])
 
 
 def test_render_rgb_array(make):
