@@ -2,10 +2,11 @@
 the file ``jaeger-marl export`` writes), measured in one run.
 
 One 50 Hz step of the dual policy (the upper MLP and one GTrXL token against cached memory),
-batch 1, one CPU thread each, the same observation and weights for both. Interleaved rounds;
-each runtime's number is its best round (the least disturbed by other load), and the ratio is
-torch's time over onnxruntime's. Target: <= 1 ms per step. Latency does not depend on the
-weights, so each preset's networks stay at their initialisation.
+batch 1, one CPU thread each (and onnxruntime on two where there are two cores), the same
+observation and weights for all. Interleaved rounds; each runtime's number is its best round
+(the least disturbed by other load), and the ratio is torch's time over onnxruntime's on one
+thread. Target: <= 1 ms per step. Latency does not depend on the weights, so each preset's
+networks stay at their initialisation.
 
     python benchmarks/deploy.py [--presets cpu,paper] [--rounds 7] [--steps 500]
 """
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import os
 import shlex
 import sys
 import tempfile
@@ -37,8 +39,9 @@ TARGET_S = 1e-3
 
 
 def policy_runtimes(cfg, onnx_path: Path | None = None):
-    """({"torch": act, "onnxruntime": act}, one upper and one lower observation window, the
-    export's largest action difference) for ``cfg``'s policy; torch only without ``onnx_path``."""
+    """({runtime: act}, one upper and one lower observation window, the export's largest action
+    difference) for ``cfg``'s policy: torch, onnxruntime on one thread and, where the machine
+    has two cores, on two; torch only without ``onnx_path``."""
     env = make_env(cfg, num_worlds=1)
     task = env.base_env.task
     robot = task.robot
@@ -50,6 +53,8 @@ def policy_runtimes(cfg, onnx_path: Path | None = None):
     if onnx_path is not None:
         worst = export_onnx(policy.policy_step(), robot, upper.size, lower.size, onnx_path)
         runtimes["onnxruntime"] = OnnxPolicy(onnx_path, threads=1).act
+        if (os.cpu_count() or 1) >= 2:
+            runtimes["onnxruntime, 2 threads"] = OnnxPolicy(onnx_path, threads=2).act
     return runtimes, upper, lower, worst
 
 
@@ -89,30 +94,31 @@ def main() -> int:
             print(f"[{preset}] exporting and timing {args.rounds} x {args.steps} steps per runtime ...", flush=True)
             row = measure(preset, args.rounds, args.steps, Path(tmp))
             b = row["best"]
-            print(f"[{preset}] torch {b['torch'] * 1e3:.3f} ms, onnxruntime {b['onnxruntime'] * 1e3:.3f} ms "
-                  f"({b['torch'] / b['onnxruntime']:.1f}x)", flush=True)
+            print(f"[{preset}] " + ", ".join(f"{name} {t * 1e3:.3f} ms" for name, t in b.items()), flush=True)
             rows.append(row)
+    names = list(rows[0]["best"])
     lines = [
         "# The policy step: torch against onnxruntime",
         "",
         f"Command: `python {shlex.join(sys.argv)}`  ",
         f"Machine: {machine()}; torch {torch.__version__}; git {git_revision()}; {datetime.date.today()}  ",
         "H1, one 50 Hz step of the dual policy (upper MLP + one GTrXL token against cached memory), "
-        "batch 1, one thread each; best of the interleaved rounds (median in brackets), ms per step. "
+        "batch 1, one thread each unless named; best of the interleaved rounds (median in brackets), "
+        "ms per step; the ratio is against onnxruntime on one thread. "
         "torch: `DeployedPolicy`; onnxruntime: `OnnxPolicy` on the file `jaeger-marl export` writes "
         "(input checks included).",
         "",
-        "| preset | GTrXL width | torch | onnxruntime | torch / onnxruntime | target <= 1 ms | "
+        f"| preset | GTrXL width | {' | '.join(names)} | torch / onnxruntime | within 1 ms | "
         "export check: max action difference | other load, cores |",
-        "|---|---:|---:|---:|---:|---|---:|---:|",
+        "|---|---:|" + "---:|" * len(names) + "---:|---|---:|---:|",
     ]
     for r in rows:
         b, m = r["best"], r["median"]
-        met = "met" if b["onnxruntime"] <= TARGET_S else "not met"
+        within = ", ".join(name for name in names if b[name] <= TARGET_S) or "none"
         load = "n/a" if r["load"] is None else f"{r['load']:.2f}"
-        lines.append(f"| {r['preset']} | {r['width']} | {b['torch'] * 1e3:.3f} ({m['torch'] * 1e3:.3f}) | "
-                     f"{b['onnxruntime'] * 1e3:.3f} ({m['onnxruntime'] * 1e3:.3f}) | "
-                     f"{b['torch'] / b['onnxruntime']:.1f} | {met} (onnxruntime) | {r['worst']:.1e} | {load} |")
+        times = " | ".join(f"{b[name] * 1e3:.3f} ({m[name] * 1e3:.3f})" for name in names)
+        lines.append(f"| {r['preset']} | {r['width']} | {times} | {b['torch'] / b['onnxruntime']:.1f} | "
+                     f"{within} | {r['worst']:.1e} | {load} |")
     with atomic_write(args.out) as f:
         f.write(("\n".join(lines) + "\n").encode())
     print("\n".join(lines))
