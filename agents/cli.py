@@ -175,8 +175,9 @@ def _eval(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from jaeger_marl.robots import get_robot
 
-    from .export import export_onnx
+    from .export import CHECK_STEPS, export_onnx, require_exporter
 
+    require_exporter()  # before the checkpoint is read: seconds saved when the extra is missing
     if _rsl_rl_run(Path(args.checkpoint)):
         raise ValueError(f"{args.checkpoint}: an rsl_rl baseline's policy; export it with rsl_rl's own exporter")
     cfg, policy, widths = load_actor_critic(args.checkpoint)
@@ -184,7 +185,7 @@ def _export(args: argparse.Namespace) -> int:
           flush=True)
     worst = export_onnx(policy.policy_step(), get_robot(cfg.run.robot), widths["upper"], widths["lower"],
                         args.out)
-    print(f"wrote {args.out}: onnxruntime's actions match torch's to {worst:.1e} over 50 steps "
+    print(f"wrote {args.out}: onnxruntime's actions match torch's to {worst:.1e} over {CHECK_STEPS} steps "
           f"(run it with jaeger_marl.agents.onnx_policy.OnnxPolicy)")
     return 0
 

@@ -19,15 +19,18 @@ from .networks import LowerActor, MLPActor
 class PolicyStep(nn.Module):
     """(upper window [B, U], lower window [B, L], memory, valid) -> (actions [B, ndof] in the
     robot's joint order, memory', valid'). ``upper=None`` for the single-transformer
-    architecture, whose transformer acts for every joint."""
+    architecture, whose transformer acts for every joint.
+
+    It holds the given networks themselves, not copies, and puts them in eval mode; they have
+    no dropout or batch norm, so that changes nothing for a training run that shares them."""
 
     def __init__(self, transformer: LowerActor, upper: MLPActor | None = None,
                  upper_idx: np.ndarray | None = None, lower_idx: np.ndarray | None = None):
         super().__init__()
         self.transformer, self.upper = transformer.eval(), None if upper is None else upper.eval()
         # [upper actions, lower actions][order] puts every action at its joint's index
-        order = np.arange(0) if upper is None else np.argsort(np.concatenate([upper_idx, lower_idx]))
-        self.register_buffer("order", torch.as_tensor(order, dtype=torch.long), persistent=False)
+        order = None if upper is None else torch.as_tensor(np.argsort(np.concatenate([upper_idx, lower_idx])))
+        self.register_buffer("order", order, persistent=False)
 
     def initial_memory(self, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
         """An episode's start: no valid memory slot."""

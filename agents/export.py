@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from jaeger_marl import MissingExtra
 from jaeger_marl.atomic import atomic_path
 from jaeger_marl.robots import Robot
 
@@ -29,21 +30,30 @@ from .onnx_policy import INPUTS, METADATA_KEY, OUTPUTS, OnnxPolicy
 # on strongly non-linear weights torch strays from a float64 reference by up to 5e-4 and
 # onnxruntime by up to 7e-4 (docs/training.md).
 TOLERANCE = 1e-3
+CHECK_STEPS = 50
 
 
-def export_onnx(step: PolicyStep, robot: Robot, upper_obs: int, lower_obs: int, path: str | Path,
-                *, check_steps: int = 50, seed: int = 0) -> float:
-    """Write ``step`` to ``path`` and return the largest action difference between onnxruntime
-    and torch over ``check_steps`` chained steps of random observations (memory carried, one
-    episode start half-way). A file whose difference exceeds :data:`TOLERANCE` is not kept."""
-    if importlib.util.find_spec("onnxscript") is None:  # torch's exporter builds the graph with it
-        raise ImportError("ONNX export needs the [deploy] extra: pip install 'jaeger-marl[deploy]'")
+def require_exporter() -> None:
+    """Raise :class:`~jaeger_marl.MissingExtra` unless torch's ONNX exporter can run (it builds
+    the graph with onnxscript); cheap, so callers check before any slow work."""
+    if importlib.util.find_spec("onnxscript") is None:
+        raise MissingExtra("ONNX export needs the [deploy] extra: pip install 'jaeger-marl[deploy]'")
+
+
+def export_onnx(step: PolicyStep, robot: Robot, upper_width: int, lower_width: int, path: str | Path,
+                *, check_steps: int = CHECK_STEPS, seed: int = 0) -> float:
+    """Write ``step`` (observation windows of ``upper_width`` and ``lower_width`` values) to
+    ``path`` and return the largest action difference between onnxruntime and torch over
+    ``check_steps`` chained steps of random observations (memory carried, one episode start
+    half-way). A file whose difference exceeds :data:`TOLERANCE`, or is not finite, is not kept."""
+    require_exporter()
     step = step.eval()
     memory, valid = step.initial_memory()
-    example = (torch.zeros(1, upper_obs), torch.zeros(1, lower_obs), memory, valid)
+    example = (torch.zeros(1, upper_width), torch.zeros(1, lower_width), memory, valid)
     meta = {"robot": robot.name, "joint_names": list(robot.joint_names),
             "default_pose": robot.default_pose.tolist(), "action_scale": float(robot.action_scale),
-            "upper_obs": upper_obs, "lower_obs": lower_obs, "memory_shape": list(memory.shape[1:])}
+            "upper_width": upper_width, "lower_width": lower_width,
+            "memory_shape": list(memory.shape[1:])}
     exporter_log = logging.getLogger("torch.onnx")
     level = exporter_log.level
     exporter_log.setLevel(logging.ERROR)  # its notes on its own internals (absent torchvision ops)
@@ -65,8 +75,9 @@ def export_onnx(step: PolicyStep, robot: Robot, upper_obs: int, lower_obs: int, 
 
 
 def _largest_difference(step: PolicyStep, exported: OnnxPolicy, steps: int, seed: int) -> float:
+    """The largest |action| difference, or inf as soon as either side's actions are not finite."""
     generator = torch.Generator().manual_seed(seed)
-    sizes = exported.metadata["upper_obs"], exported.metadata["lower_obs"]
+    sizes = exported.metadata["upper_width"], exported.metadata["lower_width"]
     memory, valid = step.initial_memory()
     worst = 0.0
     with torch.inference_mode():
@@ -77,5 +88,8 @@ def _largest_difference(step: PolicyStep, exported: OnnxPolicy, steps: int, seed
             upper, lower = (torch.randn(1, size, generator=generator) for size in sizes)
             actions, memory, valid = step(upper, lower, memory, valid)
             onnx_actions = exported.act(upper[0].numpy(), lower[0].numpy())
-            worst = max(worst, float(np.abs(onnx_actions - actions[0].numpy()).max()))
+            difference = float(np.abs(onnx_actions - actions[0].numpy()).max())
+            if not np.isfinite(difference):  # max() would skip a NaN
+                return float("inf")
+            worst = max(worst, difference)
     return worst

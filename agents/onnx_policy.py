@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaeger_marl import MissingExtra
+
 METADATA_KEY = "jaeger_marl"
 INPUTS = ("upper_obs", "lower_obs", "memory", "memory_valid")
 OUTPUTS = ("actions", "memory_out", "memory_valid_out")
@@ -26,7 +28,9 @@ class OnnxPolicy:
         try:
             import onnxruntime
         except ImportError as exc:
-            raise ImportError("OnnxPolicy needs onnxruntime: pip install 'jaeger-marl[deploy]'") from exc
+            raise MissingExtra("OnnxPolicy needs onnxruntime: pip install 'jaeger-marl[deploy]'") from exc
+        if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
+            raise ValueError(f"threads must be a positive integer, got {threads!r}")
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"exported policy not found: {path}")
@@ -37,16 +41,17 @@ class OnnxPolicy:
         except Exception as exc:
             raise ValueError(f"{path}: not a readable ONNX model ({exc})") from exc
         meta = self._session.get_modelmeta().custom_metadata_map
-        if METADATA_KEY not in meta:
-            raise ValueError(f"{path}: not exported by jaeger-marl export (no {METADATA_KEY!r} metadata)")
+        names = (tuple(i.name for i in self._session.get_inputs()),
+                 tuple(o.name for o in self._session.get_outputs()))
+        if METADATA_KEY not in meta or names != (INPUTS, OUTPUTS):
+            raise ValueError(f"{path}: not exported by jaeger-marl export (no {METADATA_KEY!r} "
+                             f"metadata, or inputs/outputs {names} instead of {(INPUTS, OUTPUTS)})")
         self.metadata = json.loads(meta[METADATA_KEY])
         self.robot = self.metadata["robot"]
         self.joint_names = tuple(self.metadata["joint_names"])
         self.default_pose = np.asarray(self.metadata["default_pose"])
         self.action_scale = float(self.metadata["action_scale"])
-        self._sizes = {"upper_obs": self.metadata["upper_obs"], "lower_obs": self.metadata["lower_obs"]}
-        # the graph keeps only the inputs it reads (the single architecture has no upper MLP)
-        self._inputs = {i.name for i in self._session.get_inputs()}
+        self._widths = {"upper_obs": self.metadata["upper_width"], "lower_obs": self.metadata["lower_width"]}
         self.reset()
 
     def reset(self) -> None:
@@ -59,15 +64,12 @@ class OnnxPolicy:
         """Actions in [-1, 1] (robot joint order) from the two agents' observation windows."""
         for name, value in (("upper_obs", upper_obs), ("lower_obs", lower_obs)):
             array = np.asarray(value, dtype=np.float32)
-            if array.shape != (self._sizes[name],):
-                raise ValueError(f"{name}: expected shape ({self._sizes[name]},), got {array.shape}")
+            if array.shape != (self._widths[name],):
+                raise ValueError(f"{name}: expected shape ({self._widths[name]},), got {array.shape}")
             if not np.isfinite(array).all():
                 raise ValueError(f"{name}: contains NaN or inf")
-            if name in self._inputs:
-                self._feeds[name] = array[None]
-        actions, memory, valid = self._session.run(
-            OUTPUTS, {k: v for k, v in self._feeds.items() if k in self._inputs})
-        self._feeds["memory"], self._feeds["memory_valid"] = memory, valid
+            self._feeds[name] = array[None]
+        actions, self._feeds["memory"], self._feeds["memory_valid"] = self._session.run(OUTPUTS, self._feeds)
         return actions[0]
 
     def targets(self, upper_obs: np.ndarray, lower_obs: np.ndarray) -> np.ndarray:

@@ -19,6 +19,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 
+from jaeger_marl import MissingExtra
 from jaeger_marl.atomic import atomic_write
 from jaeger_marl.task import TaskConfig, WbcTask
 
@@ -30,7 +31,7 @@ try:
     from rsl_rl.env import VecEnv
     from rsl_rl.runners import OnPolicyRunner
 except ImportError as exc:  # pragma: no cover - exercised only without the package
-    raise ImportError("the rsl_rl recipe needs rsl-rl-lib: pip install 'jaeger-marl[baselines]'") from exc
+    raise MissingExtra("the rsl_rl recipe needs rsl-rl-lib: pip install 'jaeger-marl[baselines]'") from exc
 
 
 class RslRlVecEnv(VecEnv):

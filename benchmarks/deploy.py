@@ -67,7 +67,8 @@ def seconds_per_step(act, upper: np.ndarray, lower: np.ndarray, steps: int) -> f
 
 def measure(preset: str, rounds: int, steps: int, tmp: Path) -> dict:
     torch.set_num_threads(1)
-    runtimes, upper, lower, worst = policy_runtimes(load_config(preset), tmp / f"{preset}.onnx")
+    cfg = load_config(preset)
+    runtimes, upper, lower, worst = policy_runtimes(cfg, tmp / f"{preset}.onnx")
     for act in runtimes.values():  # warm-up: allocations, caches, onnxruntime's first runs
         seconds_per_step(act, upper, lower, 100)
     times = {name: [] for name in runtimes}
@@ -76,7 +77,7 @@ def measure(preset: str, rounds: int, steps: int, tmp: Path) -> dict:
         for name, act in runtimes.items():
             times[name].append(seconds_per_step(act, upper, lower, steps))
     best = {name: min(t) for name, t in times.items()}
-    return {"preset": preset, "width": load_config(preset).model.embed_dim, "best": best,
+    return {"preset": preset, "width": cfg.model.embed_dim, "best": best,
             "median": {name: float(np.median(t)) for name, t in times.items()}, "worst": worst,
             "load": meter.cores()}
 
@@ -114,7 +115,7 @@ def main() -> int:
     ]
     for r in rows:
         b, m = r["best"], r["median"]
-        within = ", ".join(name for name in names if b[name] <= TARGET_S) or "none"
+        within = "; ".join(name for name in names if b[name] <= TARGET_S) or "none"
         load = "n/a" if r["load"] is None else f"{r['load']:.2f}"
         times = " | ".join(f"{b[name] * 1e3:.3f} ({m[name] * 1e3:.3f})" for name in names)
         lines.append(f"| {r['preset']} | {r['width']} | {times} | {b['torch'] / b['onnxruntime']:.1f} | "

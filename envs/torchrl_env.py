@@ -14,14 +14,16 @@ from __future__ import annotations
 
 from typing import Any, Optional
 
+from jaeger_marl import MissingExtra
+
 try:
     import torch
     from tensordict import TensorDict, TensorDictBase
     from torchrl.data import Bounded, Composite, Unbounded
     from torchrl.envs import EnvBase
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
-    raise ImportError("jaeger_marl.envs.torchrl_env needs the [train] extra: "
-                      "pip install 'jaeger-marl[train]'") from exc
+    raise MissingExtra("jaeger_marl.envs.torchrl_env needs the [train] extra: "
+                       "pip install 'jaeger-marl[train]'") from exc
 
 import numpy as np
 

@@ -7,6 +7,11 @@ Importing the package is cheap and needs only the core dependencies; subpackages
 __version__ = "0.1.0"
 
 
+class MissingExtra(ImportError):
+    """An optional group of dependencies (an extra) is not installed; the message names it and
+    the pip command, and the command line reports it in one line."""
+
+
 def parallel_env(*args, **kwargs):
     """Shortcut for :func:`jaeger_marl.envs.humanoid_wbc_v0.parallel_env`."""
     from .envs import humanoid_wbc_v0

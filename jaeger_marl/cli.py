@@ -6,6 +6,8 @@ import argparse
 import sys
 import time
 
+from . import MissingExtra
+
 
 def _simulate(args: argparse.Namespace) -> int:
     import numpy as np
@@ -68,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, FileExistsError, ImportError) as exc:  # ImportError: a missing extra
+    except (ValueError, FileNotFoundError, FileExistsError, MissingExtra) as exc:
         print(f"jaeger-marl: error: {exc}", file=sys.stderr)
         return 2
 

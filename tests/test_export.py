@@ -84,12 +84,19 @@ def test_the_single_transformer_architecture_exports_too(tmp_path):
     env.close()
 
 
-def test_a_graph_that_strays_from_torch_is_not_kept(tmp_path, monkeypatch):
+@pytest.mark.parametrize("stray", [2e-3, float("nan")])
+def test_a_graph_that_strays_from_torch_is_not_kept(tmp_path, monkeypatch, stray):
+    """A graph whose actions differ from torch's by more than the tolerance, or are not finite,
+    is refused, and neither the file nor a temporary is left."""
+    class Straying(OnnxPolicy):
+        def act(self, upper_obs, lower_obs):
+            return super().act(upper_obs, lower_obs) + np.float32(stray)
+
     env, policy, widths = trained_like()
-    monkeypatch.setattr(export, "TOLERANCE", 0.0)  # float32 reassociation alone now fails it
+    monkeypatch.setattr(export, "OnnxPolicy", Straying)
     with pytest.raises(RuntimeError, match="differ from torch"):
         exported(policy, env, widths, tmp_path / "policy.onnx")
-    assert list(tmp_path.iterdir()) == []  # neither the file nor a temporary
+    assert list(tmp_path.iterdir()) == []
     env.close()
 
 
@@ -114,6 +121,12 @@ def test_bad_input_and_foreign_files_are_named(tmp_path):
     onnx.save(foreign, tmp_path / "foreign.onnx")
     with pytest.raises(ValueError, match="not exported by jaeger-marl export"):
         OnnxPolicy(tmp_path / "foreign.onnx")
+    onnx.helper.set_model_props(foreign, {"jaeger_marl": "{}"})  # the key, but not our graph
+    onnx.save(foreign, tmp_path / "foreign.onnx")
+    with pytest.raises(ValueError, match=r"inputs/outputs \(\('x',\), \('y',\)\)"):
+        OnnxPolicy(tmp_path / "foreign.onnx")
+    with pytest.raises(ValueError, match="threads must be a positive integer"):
+        OnnxPolicy(tmp_path / "policy.onnx", threads=0)
 
 
 def test_the_runtime_needs_neither_torch_nor_the_training_side(tmp_path):

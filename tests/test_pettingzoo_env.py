@@ -336,6 +336,10 @@ def test_pickled_copy_continues_identically(make):
             b, rb, *_ = copy.step(actions)
             np.testing.assert_array_equal(a["lower"], b["lower"])
             assert ra == rb
+        # and so does a reset, the copy's from what it rebuilt on unpickling
+        np.testing.assert_array_equal(env.reset()[0]["lower"], copy.reset()[0]["lower"])
+        actions = sample_actions(env, rng)
+        np.testing.assert_array_equal(env.step(actions)[0]["upper"], copy.step(actions)[0]["upper"])
         # The copy's state views still follow its own physics state.
         np.testing.assert_array_equal(copy.task.sim.base_pos, copy.task.sim.qpos[:, :3])
         assert np.shares_memory(copy.task.sim.qpos, copy.task.sim.physics_state)

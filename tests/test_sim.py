@@ -370,6 +370,8 @@ def test_partial_reset_touches_only_that_world(sims):
 
 
 def test_reset_with_explicit_state(sims):
+    from jaeger_marl.sim import kernels
+
     sim = sims(n=2)
     q = np.tile(sim.default_qpos(), (1, 1))
     q[0, 0] = 0.5
@@ -377,6 +379,14 @@ def test_reset_with_explicit_state(sims):
     v[0, 0] = 0.3
     sim.reset([0], qpos=q, qvel=v)
     assert sim.base_pos[0, 0] == 0.5 and sim.base_lin_vel_world[0, 0] == 0.3
+    # any layout of the start pose resets alike, through the one compiled reset kernel
+    compiled = len(kernels.after_reset.signatures)
+    read_only = q.copy()
+    read_only.setflags(write=False)
+    for given in (read_only, np.asfortranarray(np.tile(q, (1, 1))), q.astype(np.float32), q.tolist()):
+        sim.reset([1], qpos=given)
+        np.testing.assert_array_equal(sim.qpos[1], q[0].astype(np.asarray(given).dtype))
+    assert len(kernels.after_reset.signatures) == compiled
     with pytest.raises(ValueError, match="qpos"):
         sim.reset([0], qpos=np.zeros((1, 3)))
     with pytest.raises(ValueError, match="qvel"):

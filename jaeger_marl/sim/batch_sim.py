@@ -37,7 +37,7 @@ CONTACT_THRESHOLD = 1.0  # N of vertical force for a foot to count as in contact
 # written then still hold, and which are skipped when they are loaded.
 RETIRED_STATE = ("_rows", "_imu_pos")
 # Not pickled, made again on unpickling: the thread pool, the held kernel arrays and their bindings.
-_REBUILT = ("_pool", "_arrays", "_before_rollout", "_after_rollout")
+_REBUILT = ("_pool", "_arrays", "_before_rollout", "_after_rollout", "_nominal")
 
 
 class BatchSim:
@@ -237,9 +237,7 @@ class BatchSim:
 
     @staticmethod
     def _checked(value, shape, name: str) -> np.ndarray:
-        arr = np.ascontiguousarray(value, dtype=np.float64)
-        if arr.shape != shape:
-            raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+        arr = kernel_input(value, shape, name)  # a reset's kernel is compiled for this layout only
         if not np.isfinite(arr).all():
             raise ValueError(f"{name}: contains NaN or inf")
         return arr
@@ -307,6 +305,7 @@ class BatchSim:
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
+        self._nominal = self._randomizer.nominal(self.model)
         self._pool = self._new_pool()
         self._bind_views()
         self._bind_kernel_arrays()

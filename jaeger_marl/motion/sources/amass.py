@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ... import MissingExtra
 from ...npz import open_npz
 from ..human import HumanMotion
 from ..skeleton import BODY_JOINTS
@@ -71,8 +72,8 @@ def load_amass(path: str | Path, model_dir: str | Path, gender: str | None = Non
     try:
         import smplx
     except ImportError as exc:
-        raise ImportError("reading AMASS parameters needs the smplx package: "
-                          "pip install 'jaeger-marl[amass]'") from exc
+        raise MissingExtra("reading AMASS parameters needs the smplx package: "
+                           "pip install 'jaeger-marl[amass]'") from exc
     from .._torch import require_torch
 
     torch = require_torch()
