@@ -35,9 +35,14 @@ def _rsl_rl_run(path: Path) -> bool:
 
 
 def load_policy(checkpoint_path: str | Path):
-    """(config, actor) from a checkpoint, or from an rsl_rl baseline run's ``policy.pt``; the
-    actor maps an env tensordict to both groups' actions."""
+    """(config, actor) from a checkpoint, an exported ``.onnx`` file, or an rsl_rl baseline run's
+    ``policy.pt``; the actor maps an env tensordict to both groups' actions."""
     path = Path(checkpoint_path)
+    if path.suffix == ".onnx":
+        from .onnx_actor import OnnxActor
+
+        actor = OnnxActor(path)
+        return actor.config, actor
     if _rsl_rl_run(path):
         from jaeger_marl.robots import get_robot
 
@@ -184,9 +189,9 @@ def _export(args: argparse.Namespace) -> int:
     print(f"exporting {args.checkpoint} ({cfg.run.robot}, {policy.architecture} architecture) to {args.out} ...",
           flush=True)
     worst = export_onnx(policy.policy_step(), get_robot(cfg.run.robot), widths["upper"], widths["lower"],
-                        args.out)
+                        args.out, config=cfg.to_dict())
     print(f"wrote {args.out}: onnxruntime's actions match torch's to {worst:.1e} over {CHECK_STEPS} steps "
-          f"(run it with jaeger_marl.agents.onnx_policy.OnnxPolicy)")
+          f"(run it with jaeger_marl.agents.onnx_policy.OnnxPolicy; score it with jaeger-marl eval {args.out})")
     return 0
 
 
@@ -246,7 +251,7 @@ def add_commands(sub) -> None:
     train.set_defaults(func=_train)
 
     ev = sub.add_parser("eval", help="paper metrics of a checkpoint next to the zero-action policy")
-    ev.add_argument("checkpoint")
+    ev.add_argument("checkpoint", help="a checkpoint, an exported .onnx file, or an rsl_rl run's policy.pt")
     ev.add_argument("--episodes", type=int, default=32)
     ev.add_argument("--seconds", type=float, default=10.0)
     ev.add_argument("--seed", type=int, default=12345)
@@ -272,7 +277,7 @@ def add_commands(sub) -> None:
     export.set_defaults(func=_export)
 
     play = sub.add_parser("play", help="render a checkpoint's policy to a video (headless)")
-    play.add_argument("checkpoint")
+    play.add_argument("checkpoint", help="a checkpoint, an exported .onnx file, or an rsl_rl run's policy.pt")
     play.add_argument("--video", default="play.mp4")
     play.add_argument("--seconds", type=float, default=10.0)
     play.add_argument("--seed", type=int, default=0)

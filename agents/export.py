@@ -1,11 +1,13 @@
 """Export a trained policy's 50 Hz step to ONNX, checked against torch before it is kept.
 
-The file holds :class:`~.deploy.PolicyStep`'s graph for a batch of one: inputs ``upper_obs``
-[1, U] and ``lower_obs`` [1, L] (the agents' observation windows), ``memory`` [1, M, blocks, D]
-and ``memory_valid`` [1, M]; outputs ``actions`` [1, ndof] (robot joint order, in [-1, 1]),
-``memory_out`` and ``memory_valid_out``, which the next step takes as its memory. Metadata
-(key ``jaeger_marl``, JSON) names the robot, its joint order, default pose and action scale and
-the sizes, so that :class:`~.onnx_policy.OnnxPolicy` needs nothing else.
+The file holds :class:`~.deploy.PolicyStep`'s graph over a batch of B robots: inputs
+``upper_obs`` [B, U] and ``lower_obs`` [B, L] (the agents' observation windows), ``memory``
+[B, M, blocks, D] and ``memory_valid`` [B, M]; outputs ``actions`` [B, ndof] (robot joint order,
+in [-1, 1]), ``memory_out`` and ``memory_valid_out``, which the next step takes as its memory.
+Metadata (key ``jaeger_marl``, JSON) names the robot, its joint order and agent groups, default
+pose and action scale, the sizes, and the training configuration, so that
+:class:`~.onnx_policy.OnnxPolicy` needs nothing else and ``jaeger-marl eval`` can score the file
+in the checkpoint's own evaluation.
 """
 
 from __future__ import annotations
@@ -41,19 +43,24 @@ def require_exporter() -> None:
 
 
 def export_onnx(step: PolicyStep, robot: Robot, upper_width: int, lower_width: int, path: str | Path,
-                *, check_steps: int = CHECK_STEPS, seed: int = 0) -> float:
+                *, config: dict | None = None, check_steps: int = CHECK_STEPS, seed: int = 0) -> float:
     """Write ``step`` (observation windows of ``upper_width`` and ``lower_width`` values) to
     ``path`` and return the largest action difference between onnxruntime and torch over
-    ``check_steps`` chained steps of random observations (memory carried, one episode start
-    half-way). A file whose difference exceeds :data:`TOLERANCE`, or is not finite, is not kept."""
+    ``check_steps`` chained steps of random observations, for one robot and for a batch of three
+    (memory carried, an episode start half-way). A file whose difference exceeds
+    :data:`TOLERANCE`, or is not finite, is not kept. ``config``: the training configuration
+    (``TrainConfig.to_dict()``), stored so that the file can be evaluated like its checkpoint."""
     require_exporter()
     step = step.eval()
-    memory, valid = step.initial_memory()
-    example = (torch.zeros(1, upper_width), torch.zeros(1, lower_width), memory, valid)
+    # A batch of two, not one, traces the batch as a dimension: torch.export specialises size 1.
+    memory, valid = step.initial_memory(2)
+    example = (torch.zeros(2, upper_width), torch.zeros(2, lower_width), memory, valid)
+    batch = torch.export.Dim("batch")
     meta = {"robot": robot.name, "joint_names": list(robot.joint_names),
+            "upper_idx": robot.upper_idx.tolist(), "lower_idx": robot.lower_idx.tolist(),
             "default_pose": robot.default_pose.tolist(), "action_scale": float(robot.action_scale),
             "upper_width": upper_width, "lower_width": lower_width,
-            "memory_shape": list(memory.shape[1:])}
+            "memory_shape": list(memory.shape[1:]), "config": config}
     exporter_log = logging.getLogger("torch.onnx")
     level = exporter_log.level
     exporter_log.setLevel(logging.ERROR)  # its notes on its own internals (absent torchvision ops)
@@ -61,7 +68,8 @@ def export_onnx(step: PolicyStep, robot: Robot, upper_width: int, lower_width: i
         with warnings.catch_warnings(), torch.no_grad():
             warnings.simplefilter("ignore")
             program = torch.onnx.export(step, example, dynamo=True, verbose=False,
-                                        input_names=list(INPUTS), output_names=list(OUTPUTS))
+                                        input_names=list(INPUTS), output_names=list(OUTPUTS),
+                                        dynamic_shapes=tuple({0: batch} for _ in example))
     finally:
         exporter_log.setLevel(level)
     program.model.metadata_props[METADATA_KEY] = json.dumps(meta)
@@ -75,21 +83,22 @@ def export_onnx(step: PolicyStep, robot: Robot, upper_width: int, lower_width: i
 
 
 def _largest_difference(step: PolicyStep, exported: OnnxPolicy, steps: int, seed: int) -> float:
-    """The largest |action| difference, or inf as soon as either side's actions are not finite."""
+    """The largest |action| difference for one robot and for a batch of three, or inf as soon as
+    either side's actions are not finite."""
     generator = torch.Generator().manual_seed(seed)
-    sizes = exported.metadata["upper_width"], exported.metadata["lower_width"]
-    memory, valid = step.initial_memory()
+    widths = exported.metadata["upper_width"], exported.metadata["lower_width"]
     worst = 0.0
     with torch.inference_mode():
-        for k in range(steps):
-            if k == steps // 2:  # an episode start must clear both memories alike
-                memory, valid = step.initial_memory()
-                exported.reset()
-            upper, lower = (torch.randn(1, size, generator=generator) for size in sizes)
-            actions, memory, valid = step(upper, lower, memory, valid)
-            onnx_actions = exported.act(upper[0].numpy(), lower[0].numpy())
-            difference = float(np.abs(onnx_actions - actions[0].numpy()).max())
-            if not np.isfinite(difference):  # max() would skip a NaN
-                return float("inf")
-            worst = max(worst, difference)
+        for batch in (1, 3):
+            for k in range(steps):
+                if k in (0, steps // 2):  # an episode start, half-way too: both memories cleared
+                    memory, valid = step.initial_memory(batch)
+                    onnx_memory = memory.numpy(), valid.numpy()
+                upper, lower = (torch.randn(batch, width, generator=generator) for width in widths)
+                actions, memory, valid = step(upper, lower, memory, valid)
+                onnx_actions, *onnx_memory = exported.run(upper.numpy(), lower.numpy(), *onnx_memory)
+                difference = float(np.abs(onnx_actions - actions.numpy()).max())
+                if not np.isfinite(difference):  # max() would skip a NaN
+                    return float("inf")
+                worst = max(worst, difference)
     return worst

@@ -63,14 +63,34 @@ class OnnxPolicy:
     def act(self, upper_obs: np.ndarray, lower_obs: np.ndarray) -> np.ndarray:
         """Actions in [-1, 1] (robot joint order) from the two agents' observation windows."""
         for name, value in (("upper_obs", upper_obs), ("lower_obs", lower_obs)):
-            array = np.asarray(value, dtype=np.float32)
-            if array.shape != (self._widths[name],):
-                raise ValueError(f"{name}: expected shape ({self._widths[name]},), got {array.shape}")
-            if not np.isfinite(array).all():
-                raise ValueError(f"{name}: contains NaN or inf")
-            self._feeds[name] = array[None]
+            self._feeds[name] = self._window(name, value, ())[None]
         actions, self._feeds["memory"], self._feeds["memory_valid"] = self._session.run(OUTPUTS, self._feeds)
         return actions[0]
+
+    def run(self, upper_obs: np.ndarray, lower_obs: np.ndarray, memory: np.ndarray,
+            memory_valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A batch of B robots, the memory explicit: windows [B, U] and [B, L], memory
+        [B, M, blocks, D] and its validity [B, M] (zeros and False at an episode start) ->
+        (actions [B, ndof], memory', validity'). Keeps nothing."""
+        batch = np.shape(upper_obs)[:1]
+        feeds = {name: self._window(name, value, batch)
+                 for name, value in (("upper_obs", upper_obs), ("lower_obs", lower_obs))}
+        shape = (*batch, *self.metadata["memory_shape"])
+        feeds["memory"] = np.asarray(memory, dtype=np.float32)
+        feeds["memory_valid"] = np.asarray(memory_valid, dtype=bool)
+        for name, expected in (("memory", shape), ("memory_valid", shape[:2])):
+            if feeds[name].shape != expected:
+                raise ValueError(f"{name}: expected shape {expected}, got {feeds[name].shape}")
+        return tuple(self._session.run(OUTPUTS, feeds))
+
+    def _window(self, name: str, value, batch: tuple[int, ...]) -> np.ndarray:
+        """``value`` as float32 of shape ``batch + (width,)``, finite, or a ValueError naming it."""
+        array = np.asarray(value, dtype=np.float32)
+        if array.shape != (*batch, self._widths[name]):
+            raise ValueError(f"{name}: expected shape {(*batch, self._widths[name])}, got {array.shape}")
+        if not np.isfinite(array).all():
+            raise ValueError(f"{name}: contains NaN or inf")
+        return array
 
     def targets(self, upper_obs: np.ndarray, lower_obs: np.ndarray) -> np.ndarray:
         """PD position targets (rad): default pose + action_scale * action."""

@@ -505,6 +505,11 @@ def test_cli_train_eval_play_export(tmp_path, capsys, monkeypatch):
     from jaeger_marl.agents.onnx_policy import OnnxPolicy
 
     assert OnnxPolicy(onnx_path).joint_names == get_robot("h1").joint_names
+    # the file scores as its checkpoint does, in the checkpoint's own evaluation
+    for source, out in ((ckpt, "ckpt.json"), (str(onnx_path), "onnx.json")):
+        assert main(["eval", source, "--episodes", "2", "--seconds", "0.4", "--json", str(tmp_path / out)]) == 0
+    rows = {out: json.loads((tmp_path / out).read_text())["trained"] for out in ("ckpt.json", "onnx.json")}
+    assert rows["onnx.json"] == pytest.approx(rows["ckpt.json"], rel=1e-4)
     from jaeger_marl.agents import export
 
     monkeypatch.setattr(export.importlib.util, "find_spec", lambda name: None)  # as without [deploy]

@@ -1,5 +1,6 @@
-"""ONNX export: onnxruntime acts as the torch policy does, the file describes its robot, a graph
-that strays from torch is not kept, and bad input is named."""
+"""ONNX export: onnxruntime acts as the torch policy does, for one robot and for a batch in the
+batched env, the file describes its robot and run, a graph that strays from torch is not kept,
+and bad input is named."""
 
 from __future__ import annotations
 
@@ -33,16 +34,28 @@ def trained_like(recipe: str = "rl", *extra: str):
     return env, policy, widths
 
 
-def exported(policy, env, widths, path):
+def exported(policy, env, widths, path, config=None):
     robot = env.base_env.task.robot
-    worst = export.export_onnx(policy.policy_step(), robot, widths["upper"], widths["lower"], path)
+    worst = export.export_onnx(policy.policy_step(), robot, widths["upper"], widths["lower"], path,
+                               config=config)
     return worst, OnnxPolicy(path)
 
 
-def test_onnxruntime_acts_as_the_deployed_policy_across_episode_resets(tmp_path):
+@pytest.fixture(scope="module")
+def dual(tmp_path_factory):
+    """(env, policy, widths, path, the export's check): one dual policy exported, without its
+    configuration, for the tests that only read the file."""
     env, policy, widths = trained_like("rl", "task.episode_length_s=0.3")
+    path = tmp_path_factory.mktemp("dual") / "policy.onnx"
+    worst, _ = exported(policy, env, widths, path)
+    yield env, policy, widths, path, worst
+    env.close()
+
+
+def test_onnxruntime_acts_as_the_deployed_policy_across_episode_resets(dual):
+    env, policy, widths, path, worst_check = dual
     task, robot = env.base_env.task, env.base_env.task.robot
-    worst_check, onnx_policy = exported(policy, env, widths, tmp_path / "policy.onnx")
+    onnx_policy = OnnxPolicy(path)
     assert worst_check < export.TOLERANCE
     assert onnx_policy.robot == robot.name and onnx_policy.joint_names == robot.joint_names
     np.testing.assert_array_equal(onnx_policy.default_pose, robot.default_pose)
@@ -65,7 +78,6 @@ def test_onnxruntime_acts_as_the_deployed_policy_across_episode_resets(tmp_path)
             onnx_policy.reset()
             resets += 1
         td = following
-    env.close()
     assert resets >= 2 and worst < 1e-4 and moved > 0.05
 
 
@@ -89,8 +101,9 @@ def test_a_graph_that_strays_from_torch_is_not_kept(tmp_path, monkeypatch, stray
     """A graph whose actions differ from torch's by more than the tolerance, or are not finite,
     is refused, and neither the file nor a temporary is left."""
     class Straying(OnnxPolicy):
-        def act(self, upper_obs, lower_obs):
-            return super().act(upper_obs, lower_obs) + np.float32(stray)
+        def run(self, *args):
+            actions, *memory = super().run(*args)
+            return actions + np.float32(stray), *memory
 
     env, policy, widths = trained_like()
     monkeypatch.setattr(export, "OnnxPolicy", Straying)
@@ -100,10 +113,11 @@ def test_a_graph_that_strays_from_torch_is_not_kept(tmp_path, monkeypatch, stray
     env.close()
 
 
-def test_bad_input_and_foreign_files_are_named(tmp_path):
-    env, policy, widths = trained_like()
-    _, onnx_policy = exported(policy, env, widths, tmp_path / "policy.onnx")
-    env.close()
+def test_bad_input_and_foreign_files_are_named(dual, tmp_path):
+    from jaeger_marl.agents.onnx_actor import OnnxActor
+
+    _, _, widths, path, _ = dual
+    onnx_policy = OnnxPolicy(path)
     upper, lower = np.zeros(widths["upper"]), np.zeros(widths["lower"])
     with pytest.raises(ValueError, match=r"upper_obs: expected shape \(%d,\)" % widths["upper"]):
         onnx_policy.act(upper[:-1], lower)
@@ -125,18 +139,22 @@ def test_bad_input_and_foreign_files_are_named(tmp_path):
     onnx.save(foreign, tmp_path / "foreign.onnx")
     with pytest.raises(ValueError, match=r"inputs/outputs \(\('x',\), \('y',\)\)"):
         OnnxPolicy(tmp_path / "foreign.onnx")
+    memory = np.zeros((2, *onnx_policy.metadata["memory_shape"]), dtype=np.float32)
+    with pytest.raises(ValueError, match=r"memory_valid: expected shape \(2, 15\)"):
+        onnx_policy.run(np.zeros((2, widths["upper"])), np.zeros((2, widths["lower"])), memory,
+                        np.zeros((2, 14), dtype=bool))
     with pytest.raises(ValueError, match="threads must be a positive integer"):
-        OnnxPolicy(tmp_path / "policy.onnx", threads=0)
+        OnnxPolicy(path, threads=0)
+    with pytest.raises(ValueError, match="exported without its training configuration"):
+        OnnxActor(path)
 
 
-def test_the_runtime_needs_neither_torch_nor_the_training_side(tmp_path):
-    env, policy, widths = trained_like()
-    exported(policy, env, widths, tmp_path / "policy.onnx")
-    env.close()
+def test_the_runtime_needs_neither_torch_nor_the_training_side(dual):
+    _, _, widths, path, _ = dual
     code = f"""
 import sys, numpy as np
 from jaeger_marl.agents.onnx_policy import OnnxPolicy
-p = OnnxPolicy({str(tmp_path / 'policy.onnx')!r})
+p = OnnxPolicy({str(path)!r})
 a = p.act(np.zeros({widths['upper']}), np.zeros({widths['lower']}))
 assert a.shape == (len(p.joint_names),) and np.isfinite(a).all()
 print(sorted(m for m in ("torch", "torchrl", "tensordict") if m in sys.modules))
@@ -144,3 +162,42 @@ print(sorted(m for m in ("torch", "torchrl", "tensordict") if m in sys.modules))
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "[]"
+
+
+def test_the_exported_file_acts_in_the_batched_env_as_the_training_modules(tmp_path):
+    """OnnxActor (the file as a TensorDict actor, a batch of robots, the memory in the
+    tensordict) writes the actions and the memory's successor that the training modules write,
+    step by step across partial resets; the file carries the configuration it came from."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from jaeger_marl.agents.onnx_actor import OnnxActor
+    from jaeger_marl.agents.policy import MEMORY, MEMORY_VALID
+
+    torch.manual_seed(0)
+    cfg = tiny_config("task.episode_length_s=0.3")
+    one = make_env(cfg, num_worlds=1)
+    policy = build_policy(one, cfg.model)
+    for net in policy.nets.values():
+        for p in net.parameters():
+            p.data.add_(0.1 * torch.randn_like(p))
+    widths = {g: one.observation_spec[g, "observation"].shape[-1] for g in ("upper", "lower")}
+    exported(policy, one, widths, tmp_path / "policy.onnx", config=cfg.to_dict())
+    one.close()
+    actor = OnnxActor(tmp_path / "policy.onnx")
+    assert actor.config.to_dict() == cfg.to_dict()
+    env = make_env(cfg, num_worlds=3)
+    td, resets, worst = env.reset(), 0, 0.0
+    keys = [("upper", "action"), ("lower", "action"), ("next", MEMORY), ("next", MEMORY_VALID)]
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(40):
+            expected = policy.acting(td.clone())
+            td = actor(td)
+            for key in keys[:2]:  # the env clips actions to [-1, 1], the exported step already has
+                worst = max(worst, float((td[key] - expected[key].clamp(-1, 1)).abs().max()))
+            worst = max(worst, float((td[keys[2]] - expected[keys[2]]).abs().max()))
+            assert torch.equal(td[keys[3]], expected[keys[3]])
+            td, following = env.step_and_maybe_reset(td)
+            resets += int(td["next", "done"].sum())
+            td = following
+    env.close()
+    assert resets >= 3 and worst < 1e-4
