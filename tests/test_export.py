@@ -21,8 +21,8 @@ from train_fixtures import tiny_config
 
 
 def trained_like(recipe: str = "rl", *extra: str):
-    """(env, policy, observation widths): tiny networks moved well away from their
-    initialisation, so that the memory and every layer shape the actions."""
+    """(config, a one-world env, policy, observation widths): tiny networks moved well away from
+    their initialisation, so that the memory and every layer shape the actions."""
     torch.manual_seed(0)
     cfg = tiny_config(*extra, recipe=recipe)
     env = make_env(cfg, num_worlds=1)
@@ -31,7 +31,7 @@ def trained_like(recipe: str = "rl", *extra: str):
         for p in net.parameters():
             p.data.add_(0.1 * torch.randn_like(p))
     widths = {g: env.observation_spec[g, "observation"].shape[-1] for g in ("upper", "lower")}
-    return env, policy, widths
+    return cfg, env, policy, widths
 
 
 def exported(policy, env, widths, path, config=None):
@@ -45,7 +45,7 @@ def exported(policy, env, widths, path, config=None):
 def dual(tmp_path_factory):
     """(env, policy, widths, path, the export's check): one dual policy exported, without its
     configuration, for the tests that only read the file."""
-    env, policy, widths = trained_like("rl", "task.episode_length_s=0.3")
+    _, env, policy, widths = trained_like("rl", "task.episode_length_s=0.3")
     path = tmp_path_factory.mktemp("dual") / "policy.onnx"
     worst, _ = exported(policy, env, widths, path)
     yield env, policy, widths, path, worst
@@ -82,7 +82,7 @@ def test_onnxruntime_acts_as_the_deployed_policy_across_episode_resets(dual):
 
 
 def test_the_single_transformer_architecture_exports_too(tmp_path):
-    env, policy, widths = trained_like("jaeger-single")
+    _, env, policy, widths = trained_like("jaeger-single")
     _, onnx_policy = exported(policy, env, widths, tmp_path / "single.onnx")
     step = policy.policy_step()
     memory, valid = step.initial_memory()
@@ -105,7 +105,7 @@ def test_a_graph_that_strays_from_torch_is_not_kept(tmp_path, monkeypatch, stray
             actions, *memory = super().run(*args)
             return actions + np.float32(stray), *memory
 
-    env, policy, widths = trained_like()
+    _, env, policy, widths = trained_like()
     monkeypatch.setattr(export, "OnnxPolicy", Straying)
     with pytest.raises(RuntimeError, match="differ from torch"):
         exported(policy, env, widths, tmp_path / "policy.onnx")
@@ -173,14 +173,7 @@ def test_the_exported_file_acts_in_the_batched_env_as_the_training_modules(tmp_p
     from jaeger_marl.agents.onnx_actor import OnnxActor
     from jaeger_marl.agents.policy import MEMORY, MEMORY_VALID
 
-    torch.manual_seed(0)
-    cfg = tiny_config("task.episode_length_s=0.3")
-    one = make_env(cfg, num_worlds=1)
-    policy = build_policy(one, cfg.model)
-    for net in policy.nets.values():
-        for p in net.parameters():
-            p.data.add_(0.1 * torch.randn_like(p))
-    widths = {g: one.observation_spec[g, "observation"].shape[-1] for g in ("upper", "lower")}
+    cfg, one, policy, widths = trained_like("rl", "task.episode_length_s=0.3")
     exported(policy, one, widths, tmp_path / "policy.onnx", config=cfg.to_dict())
     one.close()
     actor = OnnxActor(tmp_path / "policy.onnx")
