@@ -32,7 +32,7 @@ from jaeger_marl.agents.onnx_policy import OnnxPolicy
 from jaeger_marl.agents.policy import build_policy
 from jaeger_marl.agents.trainer import make_env
 from jaeger_marl.atomic import atomic_write
-from provenance import LoadMeter, git_revision, machine
+from provenance import LoadMeter, git_revision, machine, results_file
 
 RESULTS = Path(__file__).with_name("results")
 TARGET_S = 1e-3
@@ -87,7 +87,7 @@ def main() -> int:
     parser.add_argument("--presets", default="cpu,paper")
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--steps", type=int, default=500, help="policy steps per round and runtime")
-    parser.add_argument("--out", default=str(RESULTS / "deploy.md"))
+    parser.add_argument("--out", type=results_file, default=RESULTS / "deploy.md")
     args = parser.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

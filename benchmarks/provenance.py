@@ -3,6 +3,7 @@ machine, and how busy other processes kept it."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import subprocess
@@ -16,6 +17,17 @@ HERE = Path(__file__).resolve().parent
 # What a result depends on: the package (its agents/ and envs/ install as jaeger_marl.agents and
 # jaeger_marl.envs, shipped weights included) and the benchmark scripts, not their results.
 MEASURED = ("jaeger_marl", "agents", "envs", "benchmarks")
+
+
+def results_file(value: str) -> Path:
+    """``--out``'s argparse type: the markdown file a benchmark writes (its folder is made if
+    missing). Checked when the arguments are parsed, since a run takes minutes and a folder given
+    by mistake would otherwise only fail, its results lost, when they are written."""
+    path = Path(value)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{value} is a folder; give the file to write, "
+                                         f"e.g. {path / 'results.md'}")
+    return path
 
 
 def git_revision() -> str:

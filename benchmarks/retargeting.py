@@ -49,7 +49,7 @@ from jaeger_marl.motion.sources.holosoma import fetch_omomo, load_omomo
 from jaeger_marl.motion.sources.procedural import procedural_motion
 from jaeger_marl.motion.streaming import StreamingRetargeter
 from jaeger_marl.robots import ROBOT_NAMES, get_robot
-from provenance import LoadMeter, git_revision, wait_for_quiet
+from provenance import LoadMeter, git_revision, results_file, wait_for_quiet
 
 HERE = Path(__file__).resolve().parent
 HELD_OUT_SEED = 10_000  # the shipped MLPs were trained on procedural seeds 0..239
@@ -311,7 +311,7 @@ def main(argv=None) -> int:
     p.add_argument("--quiet-load", type=float, default=0.15,
                    help="before the MLP timings wait until other processes use fewer cores than this")
     p.add_argument("--quiet-timeout", type=float, default=60.0, help="longest such wait, s")
-    p.add_argument("--out", type=Path, default=HERE / "results" / "retargeting.md")
+    p.add_argument("--out", type=results_file, default=HERE / "results" / "retargeting.md")
     args = p.parse_args(argv)
     torch.set_num_threads(1)  # the paper's per-frame setting; batched rows also run on one thread
     command = "python benchmarks/retargeting.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))

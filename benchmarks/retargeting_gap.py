@@ -33,7 +33,7 @@ from jaeger_marl.motion.sources.holosoma import fetch_omomo, load_omomo
 from jaeger_marl.motion.sources.procedural import procedural_motion
 from jaeger_marl.atomic import atomic_write
 from jaeger_marl.robots import ROBOT_NAMES, get_robot
-from provenance import git_revision, machine
+from provenance import git_revision, machine, results_file
 
 HERE = Path(__file__).resolve().parent
 AXES = "xyz"
@@ -83,7 +83,7 @@ def main(argv=None) -> int:
     p.add_argument("--robot", choices=[*ROBOT_NAMES, "all"], default="all")
     p.add_argument("--ik-iterations", type=int, default=300)
     p.add_argument("--cache", type=Path, default=HERE / ".cache", help="where the OMOMO clips are fetched to")
-    p.add_argument("--out", type=Path, default=HERE / "results" / "retargeting_gap.md")
+    p.add_argument("--out", type=results_file, default=HERE / "results" / "retargeting_gap.md")
     args = p.parse_args(argv)
     given = sys.argv[1:] if argv is None else argv
     torch.set_num_threads(1)

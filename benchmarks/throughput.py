@@ -32,9 +32,10 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
+from jaeger_marl.atomic import atomic_write
 from jaeger_marl.robots import ROBOT_NAMES, get_robot
 from jaeger_marl.sim import BatchSim, Randomization
-from provenance import LoadMeter, git_revision, machine, wait_for_quiet
+from provenance import LoadMeter, git_revision, machine, results_file, wait_for_quiet
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_OUT = HERE / "results" / "throughput.md"
@@ -631,7 +632,7 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     p.add_argument("--quiet-timeout", type=float, default=60.0, help="longest such wait, s")
     p.add_argument("--retries", type=int, default=2,
                    help="re-measure a cell this often while other load exceeded --quiet-load")
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="markdown file, overwritten")
+    p.add_argument("--out", type=results_file, default=DEFAULT_OUT, help="markdown file, overwritten")
     args = p.parse_args(argv)
     args.robots = list(ROBOT_NAMES) if args.robot == "all" else [args.robot]
     try:
@@ -701,8 +702,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     if slowdowns:
         lines += ["## The physics step outside the BatchSim row", "", *slowdowns, ""]
         print("\n".join(slowdowns))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines))
+    with atomic_write(args.out) as f:
+        f.write("\n".join(lines).encode())
     print(f"wrote {args.out}")
     return 0
 

@@ -29,7 +29,9 @@ import torch
 from jaeger_marl.agents.config import load_config
 from jaeger_marl.agents.policy import build_policy
 from jaeger_marl.agents.trainer import MappoRun, make_env
+from jaeger_marl.atomic import atomic_write
 from deploy import policy_runtimes, seconds_per_step
+from provenance import results_file
 
 RESULTS = Path(__file__).with_name("results")
 
@@ -100,7 +102,7 @@ def main() -> int:
     parser.add_argument("--presets", default="cpu,paper")
     parser.add_argument("--worlds", type=int, default=64)
     parser.add_argument("--batches", type=int, default=6)
-    parser.add_argument("--out", default=str(RESULTS / "training.md"))
+    parser.add_argument("--out", type=results_file, default=RESULTS / "training.md")
     parser.add_argument("--tmp", default="/tmp/jaeger-training-bench")
     args = parser.parse_args()
     cpu = subprocess.run(["sh", "-c", "grep -m1 'model name' /proc/cpuinfo | cut -d: -f2"],
@@ -148,8 +150,8 @@ def main() -> int:
         lines.append(f"| {preset} | {width} | {statistics.median(env_rates):,.0f} ({spread}) | "
                      f"{train_rate:,.0f} | {ratio:.2f} | "
                      f"{latency * 1e3:.3f} ms | {collect[1]:,.0f} / {collect[2]:,.0f} |")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text("\n".join(lines) + "\n")
+    with atomic_write(args.out) as f:
+        f.write(("\n".join(lines) + "\n").encode())
     print("\n".join(lines))
     return 0
 

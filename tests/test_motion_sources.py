@@ -17,8 +17,8 @@ from jaeger_marl.motion.sources.amass import load_amass
 from jaeger_marl.motion.sources.bvh import load_bvh
 from jaeger_marl.motion.sources.joint_npz import load_joint_npz, save_joint_npz
 from jaeger_marl.motion.sources.holosoma import CLIMB_FPS, fetch_climb, fetch_omomo, load_climb, load_omomo
-from jaeger_marl.motion.sources.procedural import (ANKLE_HEIGHT, LOWER_BEHAVIOURS, TOE_HEIGHT, UPPER_BEHAVIOURS,
-                                                   procedural_motion)
+from jaeger_marl.motion.sources.procedural import (ANKLE_HEIGHT, GROUND_SOFTNESS, LOWER_BEHAVIOURS, TOE_HEIGHT,
+                                                   UPPER_BEHAVIOURS, procedural_motion)
 
 
 @pytest.fixture(scope="module")
@@ -306,10 +306,45 @@ def test_procedural_motion_is_seeded_grounded_and_smooth():
     np.testing.assert_array_equal(a.positions, b.positions)
     assert not np.array_equal(a.positions, procedural_motion(6.0, seed=12).positions)
     assert a.num_frames == 300 and a.joint_names == BODY_JOINTS
-    feet = a.positions[:, [a.index(n) for n in ("L_Ankle", "R_Ankle", "L_Foot", "R_Foot")], 2]
-    lowest = (feet - [ANKLE_HEIGHT, ANKLE_HEIGHT, TOE_HEIGHT, TOE_HEIGHT]).min(axis=1)
-    np.testing.assert_allclose(lowest, 0.0, atol=1e-12)  # some foot point on the floor, every frame
+    lowest = _foot_heights(a).min(axis=(1, 2))
+    # some foot point on the floor, every frame: none below it, none more than the soft minimum lifts
+    assert lowest.min() >= -1e-12 and lowest.max() <= GROUND_SOFTNESS * np.log(4) + 1e-12
     assert (np.linalg.norm(np.diff(a.positions, axis=0), axis=-1) * 50).max() < 8.0  # m/s
+
+
+def _foot_heights(m: HumanMotion) -> np.ndarray:
+    """(T, foot, point) heights of the left and right ankle and toe above their flat-foot heights."""
+    joints = [[m.index(f"{s}_Ankle"), m.index(f"{s}_Foot")] for s in ("L", "R")]
+    return m.positions[:, joints, 2] - np.array([ANKLE_HEIGHT, TOE_HEIGHT])
+
+
+def test_procedural_motion_has_no_velocity_corners():
+    """Joint paths are smooth, so their peak acceleration is the same sampled at 50 or 400 Hz; a
+    velocity corner (a gate like ``clip(sin)``, a hard minimum, a ramp that stops dead) would make
+    it grow with the rate (about 8x here: the generator had such corners and read 6.5x)."""
+    def peak_acceleration(fps):
+        return np.abs(np.diff(procedural_motion(20.0, seed=5, fps=fps).positions, 2, axis=0)).max() * fps**2
+
+    assert peak_acceleration(400.0) < 1.3 * peak_acceleration(50.0)
+
+
+def test_procedural_walk_is_carried_by_its_planted_foot():
+    """While one foot clearly bears the weight it does not slide, and the pace follows from the
+    stride. (The generator once moved the pelvis at a drawn speed, sliding planted feet at a median
+    0.7 m/s.)"""
+    slides, speeds = [], []
+    for seed in range(8):
+        m = procedural_motion(8.0, seed=seed, lower=("walk",), upper=("natural",))
+        height = _foot_heights(m).min(axis=2)  # (T, foot)
+        middle = 0.5 * (m.positions[:, [m.index("L_Ankle"), m.index("R_Ankle")], :2]
+                        + m.positions[:, [m.index("L_Foot"), m.index("R_Foot")], :2])
+        speed = np.linalg.norm(np.diff(middle, axis=0), axis=-1) * m.fps  # (T-1, foot)
+        support = (height[1:] < 0.005) & (height[1:] < height[1:, ::-1] - 0.02)
+        slides.append(speed[support])
+        speeds.append(np.linalg.norm(m.positions[-1, 0, :2] - m.positions[0, 0, :2]) * m.fps / (m.num_frames - 1))
+    slides = np.concatenate(slides)
+    assert slides.size > 500 and np.median(slides) < 0.01 and np.percentile(slides, 90) < 0.1  # m/s
+    assert 0.5 < min(speeds) and max(speeds) < 1.5  # m/s: a human walking pace
 
 
 @pytest.mark.parametrize("lower", LOWER_BEHAVIOURS)

@@ -9,8 +9,9 @@ wide box). Segments cross-fade over ``BLEND`` seconds so joint angles stay C1 ac
 Each segment also draws a posture (stance width, toe-out, soft knees, pelvis tilt and roll, lean)
 and slow torso, shoulder-girdle and head motion (twist, side bend, shrug, looking around). Each
 clip's body has its own size, bone lengths and shape: where the hips, collars, shoulders and head
-sit relative to the pelvis and spine. The pelvis height is set every frame so the lowest foot point
-touches z = 0.
+sit relative to the pelvis and spine. The feet carry the body: the pelvis moves horizontally so that
+the supporting foot stays planted (walking speed follows from the stride, turns pivot on a foot),
+and its height is set every frame so the lowest foot point rests on the floor.
 
 Frames are x forward, y left, z up (metres). Angles below are in radians; "flex" is the
 anatomical flexion: hip/shoulder flexion, forward spine bend, elbow bend (forearm forward), ankle
@@ -83,17 +84,15 @@ class _Pose:
     """Per-frame joint angles of one segment: (T, 3) Euler 'zyx' (twist, flex, abduct) per joint."""
 
     angles: dict
-    root_vel: np.ndarray  # (T, 2) heading-frame velocity, m/s
-    yaw_rate: np.ndarray  # (T,) rad/s
+    yaw_rate: np.ndarray  # (T,) rad/s of the heading; the pelvis path follows from the feet
 
     @classmethod
     def zeros(cls, t: int) -> "_Pose":
-        return cls({j: np.zeros((t, 3)) for j in BODY_JOINTS}, np.zeros((t, 2)), np.zeros(t))
+        return cls({j: np.zeros((t, 3)) for j in BODY_JOINTS}, np.zeros(t))
 
     def blend(self, other: "_Pose", w: np.ndarray) -> "_Pose":
         w2 = w[:, None]
         return _Pose({j: self.angles[j] * (1 - w2) + other.angles[j] * w2 for j in BODY_JOINTS},
-                     self.root_vel * (1 - w2) + other.root_vel * w2,
                      self.yaw_rate * (1 - w) + other.yaw_rate * w)
 
 
@@ -143,28 +142,67 @@ def _lower(kind: str, t: np.ndarray, rng: np.random.Generator) -> _Pose:
         return pose
     freq = rng.uniform(0.8, 1.05)  # strides per second
     phase = 2 * np.pi * freq * t + rng.uniform(0, 2 * np.pi)
-    for s, sgn in (("L", 1.0), ("R", -1.0)):
-        ph = phase if sgn > 0 else phase + np.pi
-        if kind in ("walk", "turn"):
-            amp = rng.uniform(0.3, 0.45) if kind == "walk" else 0.15
-            _set(pose, f"{s}_Hip", flex=amp * np.sin(ph) + 0.1)
-            _set(pose, f"{s}_Knee", flex=0.1 + 0.55 * np.clip(np.sin(ph + 1.2), 0, None))
-            _set(pose, f"{s}_Ankle", flex=-0.15 * np.sin(ph - 0.6))
-        else:  # sidestep: legs open and close
-            _set(pose, f"{s}_Hip", abduct=0.12 * (1 + np.sin(ph)), flex=0.1)
-            _set(pose, f"{s}_Knee", flex=0.15 + 0.3 * np.clip(np.sin(ph + 1.2), 0, None))
+    if kind == "sidestep":  # both legs open, the leading one lifted; then close, the trailing one lifted
+        opening = np.cos(phase)  # > 0 while the abduction grows
+        lead = str(rng.choice(["L", "R"]))
+        width = rng.uniform(0.08, 0.16)
+        for s in ("L", "R"):
+            lift = _lift(opening if s == lead else -opening)
+            _set(pose, f"{s}_Hip", abduct=width * (1 + np.sin(phase)), flex=0.1 + 0.3 * lift)
+            _set(pose, f"{s}_Knee", flex=0.15 + 0.6 * lift)
+            _set(pose, f"{s}_Ankle", flex=0.05 + 0.3 * lift)  # shank pitch undone: foot level
+    amp = rng.uniform(0.3, 0.45)  # the walk's hip sweep, the same for both legs
+    for s, half in (("L", 0.0), ("R", 0.5)):
+        cycle = (phase / (2 * np.pi) + half) % 1.0
+        swing = _swing(cycle)
+        if kind == "walk":
+            hip = 0.1 + _stride(cycle, amp)
+            knee = 0.1 + 0.6 * swing
+        elif kind == "turn":  # marching on the spot: each thigh lifts in turn, the stance leg stays
+            lift = rng.uniform(0.2, 0.4)
+            hip, knee = 0.1 + lift * swing, 0.1 + 2 * lift * swing
+        else:
+            continue
+        _set(pose, f"{s}_Hip", flex=hip)
+        _set(pose, f"{s}_Knee", flex=knee)
+        _set(pose, f"{s}_Ankle", flex=knee - hip + 0.15 * swing)  # foot level, toes up in the swing
     _set(pose, "Spine1", twist=0.08 * np.sin(phase))
     if kind == "walk":
-        pose.root_vel[:, 0] = rng.uniform(0.6, 1.4)
         pose.yaw_rate[:] = rng.uniform(-0.3, 0.3)
-    elif kind == "sidestep":
-        pose.root_vel[:, 1] = rng.choice([-1.0, 1.0]) * rng.uniform(0.2, 0.5)
-    else:
+    elif kind == "turn":
         pose.yaw_rate[:] = rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.2)
     for s, sgn in (("L", 1.0), ("R", -1.0)):  # natural counter-swing of the arms
         _set(pose, f"{s}_Shoulder", flex=-sgn * 0.3 * np.sin(phase), abduct=0.08)
         _set(pose, f"{s}_Elbow", flex=0.35 + 0.15 * np.sin(phase * sgn))
     return pose
+
+
+STANCE = 0.6  # share of a stride a foot is on the floor: both are, for 0.1 of it twice per stride
+
+
+def _stride(cycle: np.ndarray, amp: float) -> np.ndarray:
+    """Hip flexion over a stride (``cycle`` in [0, 1), 0 = the foot put down in front): in the
+    stance it sweeps from ``amp`` to ``-amp`` at a steady rate, so both feet move back alike while
+    both are down and the planted foot can carry the body; the swing brings it forward again, a
+    cubic that leaves and arrives at the stance's rate (no velocity corner)."""
+    rate = -2 * amp / STANCE
+    u = (cycle - STANCE) / (1 - STANCE)
+    m = rate * (1 - STANCE)  # the stance's rate per unit of swing
+    swing = ((2 * u**3 - 3 * u**2 + 1) * -amp + (u**3 - 2 * u**2 + u) * m
+             + (-2 * u**3 + 3 * u**2) * amp + (u**3 - u**2) * m)
+    return np.where(cycle < STANCE, amp + rate * cycle, swing)
+
+
+def _swing(cycle: np.ndarray) -> np.ndarray:
+    """0 in the stance, a smooth bump to 1 in mid-swing: the knee's (and thigh's) lift."""
+    u = np.clip((cycle - STANCE) / (1 - STANCE), 0.0, 1.0)
+    return np.sin(np.pi * u) ** 2
+
+
+def _lift(x: np.ndarray) -> np.ndarray:
+    """The positive part of ``x``, squared: a swing that starts and ends with zero velocity (a
+    plain ``clip(x, 0)`` puts a velocity corner into the knee at every lift-off and touch-down)."""
+    return np.maximum(x, 0.0) ** 2
 
 
 def _random_body(rng: np.random.Generator) -> np.ndarray:
@@ -226,7 +264,7 @@ def _upper(kind: str, t: np.ndarray, rng: np.random.Generator, base: _Pose, arms
     shared path by its own grip and rotation."""
     if kind == "natural":
         return base
-    pose = _Pose({j: base.angles[j].copy() for j in BODY_JOINTS}, base.root_vel, base.yaw_rate)
+    pose = _Pose({j: base.angles[j].copy() for j in BODY_JOINTS}, base.yaw_rate)
     for s in ("L", "R"):
         for j in (f"{s}_Shoulder", f"{s}_Elbow", f"{s}_Wrist"):
             pose.angles[j][:] = 0.0
@@ -272,6 +310,7 @@ def _upper(kind: str, t: np.ndarray, rng: np.random.Generator, base: _Pose, arms
         s = rng.choice(["L", "R"])
         ph = 2 * np.pi * rng.uniform(1.0, 2.0) * t
         rise = np.clip(t - t[0], 0, 0.8) / 0.8
+        rise = rise * rise * (3 - 2 * rise)  # smoothstep: the arm comes to rest overhead
         _set(pose, f"{s}_Shoulder", abduct=rise * (2.2 + 0.1 * np.sin(ph)), flex=rise * 0.3)
         _set(pose, f"{s}_Elbow", flex=rise * (1.2 + 0.4 * np.sin(ph)))
         other = "R" if s == "L" else "L"
@@ -280,26 +319,49 @@ def _upper(kind: str, t: np.ndarray, rng: np.random.Generator, base: _Pose, arms
 
 
 def _forward_kinematics(offsets: np.ndarray, pose: _Pose, fps: float) -> np.ndarray:
-    """(T, 22, 3) global joint positions with the pelvis path integrated from the root velocity."""
+    """(T, 22, 3) global joint positions. The pelvis moves only as the feet carry it: horizontally
+    so that the supporting foot stays where it was put down, vertically so that the lowest foot
+    point rests on the floor (both measures soft, see :func:`_support` and :func:`_ground`)."""
     n = len(pose.yaw_rate)
     local = {j: euler_to_matrix("zyx", pose.angles[j]) for j in BODY_JOINTS}
     yaw = np.cumsum(pose.yaw_rate) / fps
-    root_rot = axis_rotation("z", yaw) @ local["Pelvis"]
-    vel_world = np.einsum("tij,tj->ti", axis_rotation("z", yaw)[:, :2, :2], pose.root_vel)
-    root = np.zeros((n, 3))
-    root[:, :2] = np.cumsum(vel_world, axis=0) / fps
-    pos = np.zeros((n, len(BODY_JOINTS), 3))
+    pos = np.zeros((n, len(BODY_JOINTS), 3))  # the pelvis at the origin, first
     rot = np.zeros((n, len(BODY_JOINTS), 3, 3))
-    pos[:, 0], rot[:, 0] = root, root_rot
+    rot[:, 0] = axis_rotation("z", yaw) @ local["Pelvis"]
     for j in range(1, len(BODY_JOINTS)):
         p = SMPL_PARENTS[j]
         pos[:, j] = pos[:, p] + rot[:, p] @ offsets[j]
         rot[:, j] = rot[:, p] @ local[BODY_JOINTS[j]]
-    # Ground contact: the lowest of ankles (and toes) sits at its flat-foot height above z = 0.
-    feet = [BODY_JOINTS.index(n) for n in ("L_Ankle", "R_Ankle", "L_Foot", "R_Foot")]
-    clearance = np.array([ANKLE_HEIGHT, ANKLE_HEIGHT, TOE_HEIGHT, TOE_HEIGHT])
-    pos[..., 2] -= (pos[:, feet, 2] - clearance).min(axis=1)[:, None]
+    height = pos[:, _FOOT_POINTS, 2] - _CLEARANCE  # (T, 4): each point above its flat-foot height
+    feet = pos[:, _FOOT_POINTS, :2].reshape(n, 2, 2, 2).mean(axis=2)  # (T, foot, xy): ankle-toe middle
+    step = np.einsum("tf,tfi->ti", _support(height.reshape(n, 2, 2).min(axis=2)), np.diff(feet, axis=0,
+                                                                                          prepend=feet[:1]))
+    pos[..., :2] -= np.cumsum(step, axis=0)[:, None]
+    pos[..., 2] -= _ground(height)[:, None]
     return pos
+
+
+# The ankles and toes (left foot, then right), and their heights above the floor when a foot is flat.
+_FOOT_POINTS = [BODY_JOINTS.index(n) for n in ("L_Ankle", "L_Foot", "R_Ankle", "R_Foot")]
+_CLEARANCE = np.array([ANKLE_HEIGHT, TOE_HEIGHT, ANKLE_HEIGHT, TOE_HEIGHT])
+SUPPORT_SOFTNESS = 0.01  # m: feet closer in height than this share the body's weight
+GROUND_SOFTNESS = 0.003  # m: the ground rests on a soft minimum of the foot points
+
+
+def _support(foot_height: np.ndarray) -> np.ndarray:
+    """(T, 2) share of the weight on each foot: all of it on a foot that is clearly the lower, a
+    smooth hand-over between, so the pelvis path has no velocity corner when the support changes."""
+    left = 1.0 / (1.0 + np.exp((foot_height[:, 0] - foot_height[:, 1]) / SUPPORT_SOFTNESS))
+    return np.stack([left, 1.0 - left], axis=1)
+
+
+def _ground(height: np.ndarray) -> np.ndarray:
+    """(T,) how far to lower the body so the lowest foot point touches the floor: a soft minimum,
+    which leaves the feet at most ``GROUND_SOFTNESS * ln 4`` above it (when all four points are
+    level) and none below, without the velocity corner of a hard minimum where the lowest point
+    changes (heel to toe, one foot to the other)."""
+    low = height.min(axis=1)
+    return low - GROUND_SOFTNESS * np.log(np.exp(-(height - low[:, None]) / GROUND_SOFTNESS).sum(axis=1))
 
 
 def procedural_motion(duration: float = 10.0, *, fps: float = 50.0, seed: int = 0,
