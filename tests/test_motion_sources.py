@@ -321,7 +321,7 @@ def _foot_heights(m: HumanMotion) -> np.ndarray:
 def test_procedural_motion_has_no_velocity_corners():
     """Joint paths are smooth, so their peak acceleration is the same sampled at 50 or 400 Hz; a
     velocity corner (a gate like ``clip(sin)``, a hard minimum, a ramp that stops dead) would make
-    it grow with the rate (about 8x here: the generator had such corners and read 6.5x)."""
+    it grow with the rate (about 8x here: the generator had such corners and read 5.5x)."""
     def peak_acceleration(fps):
         return np.abs(np.diff(procedural_motion(20.0, seed=5, fps=fps).positions, 2, axis=0)).max() * fps**2
 
@@ -331,7 +331,7 @@ def test_procedural_motion_has_no_velocity_corners():
 def test_procedural_walk_is_carried_by_its_planted_foot():
     """While one foot clearly bears the weight it does not slide, and the pace follows from the
     stride. (The generator once moved the pelvis at a drawn speed, sliding planted feet at a median
-    0.7 m/s.)"""
+    0.8 m/s.)"""
     slides, speeds = [], []
     for seed in range(8):
         m = procedural_motion(8.0, seed=seed, lower=("walk",), upper=("natural",))
