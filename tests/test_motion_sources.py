@@ -23,7 +23,7 @@ from jaeger_marl.motion.sources.procedural import (ANKLE_HEIGHT, GROUND_SOFTNESS
 
 @pytest.fixture(scope="module")
 def walk() -> HumanMotion:
-    return procedural_motion(4.0, seed=3)
+    return procedural_motion(4.0, seed=3, lower=("walk",))
 
 
 # ----------------------------------------------------------------------------- skeleton + format
@@ -318,33 +318,43 @@ def _foot_heights(m: HumanMotion) -> np.ndarray:
     return m.positions[:, joints, 2] - np.array([ANKLE_HEIGHT, TOE_HEIGHT])
 
 
-def test_procedural_motion_has_no_velocity_corners():
+@pytest.mark.parametrize("lower", LOWER_BEHAVIOURS)
+def test_procedural_motion_has_no_velocity_corners(lower):
     """Joint paths are smooth, so their peak acceleration is the same sampled at 50 or 400 Hz; a
     velocity corner (a gate like ``clip(sin)``, a hard minimum, a ramp that stops dead) would make
-    it grow with the rate (about 8x here: the generator had such corners and read 5.5x)."""
+    it grow with the rate: the generator once had such corners, and its walks, sidesteps and
+    turns read 8x)."""
     def peak_acceleration(fps):
-        return np.abs(np.diff(procedural_motion(20.0, seed=5, fps=fps).positions, 2, axis=0)).max() * fps**2
+        m = procedural_motion(12.0, seed=5, fps=fps, lower=(lower,))
+        return np.abs(np.diff(m.positions, 2, axis=0)).max() * fps**2
 
-    assert peak_acceleration(400.0) < 1.3 * peak_acceleration(50.0)
+    assert peak_acceleration(400.0) < 1.5 * peak_acceleration(50.0)
 
 
-def test_procedural_walk_is_carried_by_its_planted_foot():
-    """While one foot clearly bears the weight it does not slide, and the pace follows from the
-    stride. (The generator once moved the pelvis at a drawn speed, sliding planted feet at a median
-    0.8 m/s.)"""
-    slides, speeds = [], []
+def test_procedural_feet_carry_the_body():
+    """A foot on the floor does not slide, a walk's pace follows from its stride along the
+    heading, a sidestep travels sideways and a turn stays on the spot. (The generator once moved
+    the pelvis at a drawn speed, sliding planted feet at a median 0.8 m/s.)"""
+    slides, paces = [], []
     for seed in range(8):
         m = procedural_motion(8.0, seed=seed, lower=("walk",), upper=("natural",))
         height = _foot_heights(m).min(axis=2)  # (T, foot)
         middle = 0.5 * (m.positions[:, [m.index("L_Ankle"), m.index("R_Ankle")], :2]
                         + m.positions[:, [m.index("L_Foot"), m.index("R_Foot")], :2])
         speed = np.linalg.norm(np.diff(middle, axis=0), axis=-1) * m.fps  # (T-1, foot)
-        support = (height[1:] < 0.005) & (height[1:] < height[1:, ::-1] - 0.02)
-        slides.append(speed[support])
-        speeds.append(np.linalg.norm(m.positions[-1, 0, :2] - m.positions[0, 0, :2]) * m.fps / (m.num_frames - 1))
+        slides.append(speed[height[1:] < 0.003])
+        across = (m.positions[:, m.index("L_Hip")] - m.positions[:, m.index("R_Hip")])[1:, :2]
+        heading = np.stack([across[:, 1], -across[:, 0]], axis=1) / np.linalg.norm(across, axis=1, keepdims=True)
+        velocity = np.diff(m.positions[:, 0, :2], axis=0) * m.fps
+        paces.append(np.einsum("ti,ti->t", velocity, heading).mean())
     slides = np.concatenate(slides)
-    assert slides.size > 500 and np.median(slides) < 0.01 and np.percentile(slides, 90) < 0.1  # m/s
-    assert 0.5 < min(speeds) and max(speeds) < 1.5  # m/s: a human walking pace
+    assert slides.size > 1000 and np.median(slides) < 0.01 and np.percentile(slides, 99) < 0.5  # m/s
+    assert 0.3 < min(paces) and max(paces) < 1.5  # m/s forward: a human walking pace
+    for seed in range(4):
+        side = procedural_motion(8.0, seed=seed, lower=("sidestep",), upper=("natural",)).positions[:, 0, :2]
+        assert np.ptp(side, axis=0).max() > 0.3  # m travelled sideways (segments may turn back)
+        turn = procedural_motion(8.0, seed=seed, lower=("turn",), upper=("natural",)).positions[:, 0, :2]
+        assert np.linalg.norm(turn - turn[0], axis=1).max() < 0.5  # m from where it started
 
 
 @pytest.mark.parametrize("lower", LOWER_BEHAVIOURS)

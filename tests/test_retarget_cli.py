@@ -22,7 +22,7 @@ from motion_fixtures import one_torch_thread  # noqa: F401  (autouse fixture)
 @pytest.fixture(scope="module")
 def motion_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("human") / "carry.npz"
-    save_joint_npz(procedural_motion(2.0, seed=1), path)  # squat + carry: no frame is curated away
+    save_joint_npz(procedural_motion(2.0, seed=1, lower=("squat",), upper=("carry",)), path)  # none curated away
     return path
 
 

@@ -30,6 +30,9 @@ from ..skeleton import BODY_JOINTS, SMPL_PARENTS
 
 BLEND = 0.6  # s of cross-fade between segments
 ANKLE_HEIGHT, TOE_HEIGHT = 0.08, 0.025  # joint centres above the floor when the foot is flat
+STANCE = 0.6  # share of a stride a walking hip sweeps back at the steady stance rate (both: 0.1, twice)
+SUPPORT_SOFTNESS = 0.003  # m: feet closer in height than this share the body's weight
+GROUND_SOFTNESS = 0.003  # m: the ground rests on a soft minimum of the foot points
 
 # Rest offsets of each joint from its parent (arms down), for a 1.7 m body.
 _L_OFFSETS = {
@@ -67,6 +70,7 @@ _SHAPE_JITTER = {
     "Head": ((-0.01, 0.03), (0.0, 0.0), (-0.02, 0.02)),
 }
 _ASYMMETRY = 0.006  # m, left/right difference of the jittered offsets
+_BONE_ASYMMETRY = 0.006  # relative left/right difference of a bone's length
 LOWER_BEHAVIOURS = ("idle", "walk", "sidestep", "turn", "squat", "pick_up")
 UPPER_BEHAVIOURS = ("natural", "arm_swing", "reach", "wave", "carry")
 # Ranges of the reach keyframes (shoulder flex, abduct, twist, elbow flex; rad). "everyday" keeps to
@@ -151,33 +155,29 @@ def _lower(kind: str, t: np.ndarray, rng: np.random.Generator) -> _Pose:
             _set(pose, f"{s}_Hip", abduct=width * (1 + np.sin(phase)), flex=0.1 + 0.3 * lift)
             _set(pose, f"{s}_Knee", flex=0.15 + 0.6 * lift)
             _set(pose, f"{s}_Ankle", flex=0.05 + 0.3 * lift)  # shank pitch undone: foot level
-    amp = rng.uniform(0.3, 0.45)  # the walk's hip sweep, the same for both legs
-    for s, half in (("L", 0.0), ("R", 0.5)):
-        cycle = (phase / (2 * np.pi) + half) % 1.0
-        swing = _swing(cycle)
-        if kind == "walk":
-            hip = 0.1 + _stride(cycle, amp)
-            knee = 0.1 + 0.6 * swing
-        elif kind == "turn":  # marching on the spot: each thigh lifts in turn, the stance leg stays
-            lift = rng.uniform(0.2, 0.4)
-            hip, knee = 0.1 + lift * swing, 0.1 + 2 * lift * swing
-        else:
-            continue
-        _set(pose, f"{s}_Hip", flex=hip)
-        _set(pose, f"{s}_Knee", flex=knee)
-        _set(pose, f"{s}_Ankle", flex=knee - hip + 0.15 * swing)  # foot level, toes up in the swing
-    _set(pose, "Spine1", twist=0.08 * np.sin(phase))
-    if kind == "walk":
-        pose.yaw_rate[:] = rng.uniform(-0.3, 0.3)
-    elif kind == "turn":
-        pose.yaw_rate[:] = rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.2)
-    for s, sgn in (("L", 1.0), ("R", -1.0)):  # natural counter-swing of the arms
-        _set(pose, f"{s}_Shoulder", flex=-sgn * 0.3 * np.sin(phase), abduct=0.08)
-        _set(pose, f"{s}_Elbow", flex=0.35 + 0.15 * np.sin(phase * sgn))
+    if kind in ("walk", "turn"):
+        # walk: the hips sweep about 0.05 rad, where the straight-ish leg (knee 0.1) is vertical,
+        # so the front foot comes down level with the back one; turn: marching on the spot, each
+        # thigh lifts in turn while the stance leg stays
+        sweep, lift = (rng.uniform(0.3, 0.45), 0.0) if kind == "walk" else (0.0, rng.uniform(0.2, 0.4))
+        for s, half in (("L", 0.0), ("R", 0.5)):
+            cycle = (phase / (2 * np.pi) + half) % 1.0
+            swing = _swing(cycle)
+            hip = 0.05 + _stride(cycle, sweep) + lift * swing
+            knee = 0.1 + (0.6 if kind == "walk" else 2 * lift) * swing
+            _set(pose, f"{s}_Hip", flex=hip)
+            _set(pose, f"{s}_Knee", flex=knee)
+            _set(pose, f"{s}_Ankle", flex=knee - hip + 0.15 * swing)  # foot level, toes up in the swing
+        pose.yaw_rate[:] = (rng.uniform(-0.3, 0.3) if kind == "walk"
+                            else rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.2))
+    # Natural counter-swing: each arm forward as the other side's leg is (a hip is furthest
+    # forward near cycle 0.05), the elbow bending more in front, the shoulders turning with them.
+    left_arm = -np.cos(phase - 0.1 * np.pi)
+    _set(pose, "Spine1", twist=-0.08 * left_arm)
+    for s, forward in (("L", left_arm), ("R", -left_arm)):
+        _set(pose, f"{s}_Shoulder", flex=0.3 * forward, abduct=0.08)
+        _set(pose, f"{s}_Elbow", flex=0.35 + 0.15 * forward)
     return pose
-
-
-STANCE = 0.6  # share of a stride a foot is on the floor: both are, for 0.1 of it twice per stride
 
 
 def _stride(cycle: np.ndarray, amp: float) -> np.ndarray:
@@ -206,8 +206,15 @@ def _lift(x: np.ndarray) -> np.ndarray:
 
 
 def _random_body(rng: np.random.Generator) -> np.ndarray:
-    """(22, 3) rest offsets of one subject: overall size, per-bone length and shape jitter."""
-    offsets = REST_OFFSETS * rng.uniform(0.9, 1.1) * rng.uniform(0.95, 1.05, (len(BODY_JOINTS), 1))
+    """(22, 3) rest offsets of one subject: overall size, per-bone length and shape jitter. A
+    right bone is its left twin's length within ``_BONE_ASYMMETRY``: legs of unequal length would
+    put the longer one's swinging foot down early, and the planted one would slide."""
+    scale = rng.uniform(0.95, 1.05, len(BODY_JOINTS))
+    for j, name in enumerate(BODY_JOINTS):
+        if name.startswith("R_"):
+            twin = scale[BODY_JOINTS.index("L_" + name[2:])]
+            scale[j] = twin * (1 + rng.uniform(-_BONE_ASYMMETRY, _BONE_ASYMMETRY))
+    offsets = REST_OFFSETS * rng.uniform(0.9, 1.1) * scale[:, None]
     for name, ranges in _SHAPE_JITTER.items():
         shift = np.array([rng.uniform(lo, hi) for lo, hi in ranges])
         if not name.startswith("L_"):
@@ -224,11 +231,14 @@ def _posture(pose: _Pose, t: np.ndarray, rng: np.random.Generator) -> _Pose:
     torso, shoulder-girdle and head motion (twist, side bend, shrug, looking around), so the body
     is not always the same upright, square figure; legs are compensated to keep the feet flat."""
     tilt, knee, roll = rng.uniform(-0.1, 0.25), rng.uniform(0.0, 0.25), rng.uniform(-0.08, 0.08)
+    # Stance width and toe-out, nearly the same on both sides: legs turned out unequally would
+    # swing in planes that point the walk off its heading, and a wider leg reaches less far down.
+    width, toe_out = rng.uniform(-0.08, 0.15), rng.uniform(-0.1, 0.35)
     _set(pose, "Pelvis", flex=tilt, abduct=roll)
     for s in ("L", "R"):
         level = -roll if s == "L" else roll  # the thighs undo the pelvis roll
-        _set(pose, f"{s}_Hip", flex=tilt + 0.5 * knee, abduct=rng.uniform(-0.08, 0.15) + level,
-             twist=rng.uniform(-0.1, 0.35))
+        _set(pose, f"{s}_Hip", flex=tilt + 0.5 * knee, abduct=width + rng.uniform(-0.02, 0.02) + level,
+             twist=toe_out + rng.uniform(-0.03, 0.03))
         _set(pose, f"{s}_Knee", flex=knee)
         _set(pose, f"{s}_Ankle", flex=0.5 * knee)
     _set(pose, "Spine2", flex=rng.uniform(-0.1, 0.3))
@@ -318,6 +328,11 @@ def _upper(kind: str, t: np.ndarray, rng: np.random.Generator, base: _Pose, arms
     return pose
 
 
+# The ankles and toes (left foot, then right), and their heights above the floor when a foot is flat.
+_FOOT_POINTS = [BODY_JOINTS.index(n) for n in ("L_Ankle", "L_Foot", "R_Ankle", "R_Foot")]
+_CLEARANCE = np.array([ANKLE_HEIGHT, TOE_HEIGHT, ANKLE_HEIGHT, TOE_HEIGHT])
+
+
 def _forward_kinematics(offsets: np.ndarray, pose: _Pose, fps: float) -> np.ndarray:
     """(T, 22, 3) global joint positions. The pelvis moves only as the feet carry it: horizontally
     so that the supporting foot stays where it was put down, vertically so that the lowest foot
@@ -333,19 +348,12 @@ def _forward_kinematics(offsets: np.ndarray, pose: _Pose, fps: float) -> np.ndar
         pos[:, j] = pos[:, p] + rot[:, p] @ offsets[j]
         rot[:, j] = rot[:, p] @ local[BODY_JOINTS[j]]
     height = pos[:, _FOOT_POINTS, 2] - _CLEARANCE  # (T, 4): each point above its flat-foot height
+    weight = _support(height.reshape(n, 2, 2).min(axis=2))  # (T, foot)
     feet = pos[:, _FOOT_POINTS, :2].reshape(n, 2, 2, 2).mean(axis=2)  # (T, foot, xy): ankle-toe middle
-    step = np.einsum("tf,tfi->ti", _support(height.reshape(n, 2, 2).min(axis=2)), np.diff(feet, axis=0,
-                                                                                          prepend=feet[:1]))
-    pos[..., :2] -= np.cumsum(step, axis=0)[:, None]
+    moves = np.diff(feet, axis=0, prepend=feet[:1])  # each foot's step relative to the pelvis
+    pos[..., :2] -= np.cumsum(np.einsum("tf,tfi->ti", weight, moves), axis=0)[:, None]
     pos[..., 2] -= _ground(height)[:, None]
     return pos
-
-
-# The ankles and toes (left foot, then right), and their heights above the floor when a foot is flat.
-_FOOT_POINTS = [BODY_JOINTS.index(n) for n in ("L_Ankle", "L_Foot", "R_Ankle", "R_Foot")]
-_CLEARANCE = np.array([ANKLE_HEIGHT, TOE_HEIGHT, ANKLE_HEIGHT, TOE_HEIGHT])
-SUPPORT_SOFTNESS = 0.01  # m: feet closer in height than this share the body's weight
-GROUND_SOFTNESS = 0.003  # m: the ground rests on a soft minimum of the foot points
 
 
 def _support(foot_height: np.ndarray) -> np.ndarray:
