@@ -328,7 +328,7 @@ def test_procedural_motion_has_no_velocity_corners(lower):
         m = procedural_motion(12.0, seed=5, fps=fps, lower=(lower,))
         return np.abs(np.diff(m.positions, 2, axis=0)).max() * fps**2
 
-    assert peak_acceleration(400.0) < 1.5 * peak_acceleration(50.0)
+    assert peak_acceleration(400.0) < 1.3 * peak_acceleration(50.0)
 
 
 def test_procedural_feet_carry_the_body():
@@ -348,7 +348,8 @@ def test_procedural_feet_carry_the_body():
         velocity = np.diff(m.positions[:, 0, :2], axis=0) * m.fps
         paces.append(np.einsum("ti,ti->t", velocity, heading).mean())
     slides = np.concatenate(slides)
-    assert slides.size > 1000 and np.median(slides) < 0.01 and np.percentile(slides, 99) < 0.5  # m/s
+    assert slides.size > 1000 and np.median(slides) < 0.01  # m/s
+    assert np.percentile(slides, 90) < 0.1 and np.percentile(slides, 99) < 0.5
     assert 0.3 < min(paces) and max(paces) < 1.5  # m/s forward: a human walking pace
     for seed in range(4):
         side = procedural_motion(8.0, seed=seed, lower=("sidestep",), upper=("natural",)).positions[:, 0, :2]

@@ -71,6 +71,8 @@ _SHAPE_JITTER = {
 }
 _ASYMMETRY = 0.006  # m, left/right difference of the jittered offsets
 _BONE_ASYMMETRY = 0.006  # relative left/right difference of a bone's length
+_RIGHT = [j for j, name in enumerate(BODY_JOINTS) if name.startswith("R_")]
+_LEFT_TWIN = [BODY_JOINTS.index("L_" + BODY_JOINTS[j][2:]) for j in _RIGHT]  # each right joint's twin
 LOWER_BEHAVIOURS = ("idle", "walk", "sidestep", "turn", "squat", "pick_up")
 UPPER_BEHAVIOURS = ("natural", "arm_swing", "reach", "wave", "carry")
 # Ranges of the reach keyframes (shoulder flex, abduct, twist, elbow flex; rad). "everyday" keeps to
@@ -210,10 +212,7 @@ def _random_body(rng: np.random.Generator) -> np.ndarray:
     right bone is its left twin's length within ``_BONE_ASYMMETRY``: legs of unequal length would
     put the longer one's swinging foot down early, and the planted one would slide."""
     scale = rng.uniform(0.95, 1.05, len(BODY_JOINTS))
-    for j, name in enumerate(BODY_JOINTS):
-        if name.startswith("R_"):
-            twin = scale[BODY_JOINTS.index("L_" + name[2:])]
-            scale[j] = twin * (1 + rng.uniform(-_BONE_ASYMMETRY, _BONE_ASYMMETRY))
+    scale[_RIGHT] = scale[_LEFT_TWIN] * (1 + rng.uniform(-_BONE_ASYMMETRY, _BONE_ASYMMETRY, len(_RIGHT)))
     offsets = REST_OFFSETS * rng.uniform(0.9, 1.1) * scale[:, None]
     for name, ranges in _SHAPE_JITTER.items():
         shift = np.array([rng.uniform(lo, hi) for lo, hi in ranges])
