@@ -9,10 +9,10 @@ Two architectures (``model.architecture``):
 
 The transformer is recurrent in the Transformer-XL sense: it reads ``"lower_memory"`` and
 ``"lower_memory_valid"`` and writes their successors under ``"next"``, like TorchRL's
-``LSTMModule``; :func:`memory_primer` declares those keys on the env so that every (partial) reset
-starts an episode with an empty memory. The PPO update re-runs the actor on the *stored* memory of
-each sample (Transformer-XL style), which is why rollout and update give the same distribution
-for the same parameters.
+``LSTMModule``; :func:`memory_specs` declares those keys on the env (a ``PrimedEnv``) so that
+every (partial) reset starts an episode with an empty memory. The PPO update re-runs the actor on
+the *stored* memory of each sample (Transformer-XL style), which is why rollout and update give
+the same distribution for the same parameters.
 
 A *companion* (:meth:`ActorCritic.frozen_copy`) is a frozen copy of the actors that runs beside
 them during collection and stores its Gaussians under a prefix (``("base", "lower", "loc")``):
@@ -31,7 +31,6 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.data import Composite, Unbounded
-from torchrl.envs import TensorDictPrimer
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 
 from .config import ModelConfig
@@ -170,9 +169,10 @@ def build_policy(env, model: ModelConfig) -> ActorCritic:
                        {"upper": robot.upper_idx, "lower": robot.lower_idx}, model)
 
 
-def memory_primer(env, models: dict[str, ModelConfig]) -> TensorDictPrimer:
-    """Declares the transformer memories on the env, zero (invalid) at every reset: one per
-    owner (``""`` = the acting policy, else a companion's prefix) with that owner's sizes."""
+def memory_specs(env, models: dict[str, ModelConfig]) -> Composite:
+    """The transformer memories to declare on the env (:class:`PrimedEnv`), zero (invalid) at
+    every reset: one per owner (``""`` = the acting policy, else a companion's prefix) with that
+    owner's sizes."""
     n = env.batch_size
     specs = {}
     for owner, model in models.items():
@@ -180,4 +180,4 @@ def memory_primer(env, models: dict[str, ModelConfig]) -> TensorDictPrimer:
         shape = (*n, model.memory_length)
         specs[memory] = Unbounded((*shape, model.num_blocks, model.embed_dim))
         specs[valid] = Unbounded(shape, dtype=torch.bool)
-    return TensorDictPrimer(Composite(specs, shape=n), reset_key="_reset", expand_specs=False)
+    return Composite(specs, shape=n)

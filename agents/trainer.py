@@ -15,10 +15,9 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
-from torchrl.envs import TransformedEnv
 from torchrl.trainers import Trainer, TrainerHookBase
 
-from jaeger_marl.envs.torchrl_env import HumanoidWbcTorchEnv
+from jaeger_marl.envs.torchrl_env import HumanoidWbcTorchEnv, PrimedEnv
 from jaeger_marl.task import TaskConfig, WbcTask
 
 from . import checkpoint as ckpt
@@ -28,17 +27,17 @@ from .hooks import (AdvantageHook, MinibatchIterator, ReturnScale, StatelessHook
                     TrainingStats)
 from .run_logger import RunLogger
 from .mappo import GroupPPOLoss, make_gae
-from .policy import ActorCritic, build_policy, memory_primer
+from .policy import ActorCritic, build_policy, memory_specs
 
 
 def make_env(cfg: TrainConfig, num_worlds: int | None = None, seed: int | None = None,
-             companions: dict[str, ModelConfig] | None = None) -> TransformedEnv:
+             companions: dict[str, ModelConfig] | None = None) -> PrimedEnv:
     """The batched env of a config, with the transformer-memory primer of the acting policy and
     of any ``companions`` (prefix -> their model config)."""
     base = HumanoidWbcTorchEnv(cfg.run.robot, cfg.run.mode, num_worlds or cfg.run.num_worlds,
                                device=cfg.run.device, seed=cfg.run.seed if seed is None else seed,
                                **cfg.task)
-    return TransformedEnv(base, memory_primer(base, {"": cfg.model, **(companions or {})}))
+    return PrimedEnv(base, memory_specs(base, {"": cfg.model, **(companions or {})}))
 
 
 def make_task(cfg: TrainConfig, num_worlds: int, seed: int | None = None) -> WbcTask:

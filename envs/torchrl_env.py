@@ -20,7 +20,7 @@ try:
     import torch
     from tensordict import TensorDict, TensorDictBase
     from torchrl.data import Bounded, Composite, Unbounded
-    from torchrl.envs import EnvBase
+    from torchrl.envs import EnvBase, TensorDictPrimer, TransformedEnv
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise MissingExtra("jaeger_marl.envs.torchrl_env needs the [train] extra: "
                        "pip install 'jaeger-marl[train]'") from exc
@@ -166,6 +166,17 @@ class HumanoidWbcTorchEnv(EnvBase):
         return self._output(with_reward=True)
 
     def _step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        if not self.has_own_step_and_reset(tensordict):
+            return super()._step_and_maybe_reset(tensordict)
+        return self.own_step_and_maybe_reset(tensordict)
+
+    def has_own_step_and_reset(self, tensordict: TensorDictBase) -> bool:
+        """Whether :meth:`own_step_and_maybe_reset` serves this input: not a partial step
+        (``"_step"``) and no post-step hooks, which TorchRL's generic path handles."""
+        return "_step" not in tensordict.keys() and self._post_step_mdp_hooks is None
+
+    def own_step_and_maybe_reset(self, tensordict: TensorDictBase,
+                                 primed: frozenset = frozenset()) -> tuple[TensorDictBase, TensorDictBase]:
         """EnvBase's contract (step, step_mdp, reset of the finished worlds) built from what the
         env knows: its step output is complete and every output covers all worlds. The next root
         is the step output without the rewards, or the reset output where worlds finished, plus
@@ -173,13 +184,24 @@ class HumanoidWbcTorchEnv(EnvBase):
         zeroed in the finished worlds, as TorchRL's generic step_mdp and partial-reset merge do
         (when every world finished, TorchRL's merge is an update, which keeps them as they are).
         That generic path masks every leaf against a reset output and costs about as much again
-        as the env's own output; it still serves partial or overridden steps and post-step hooks."""
-        if ("_step" in tensordict.keys() or "next" in tensordict.keys()
-                or self._post_step_mdp_hooks is not None):
-            return super()._step_and_maybe_reset(tensordict)
-        carried = [(key, tensordict.get(key)) for key in tensordict.keys(True, True)
-                   if key not in self._not_carried]
+        as the env's own output.
+
+        Successors a policy wrote under ``"next"`` (a recurrent policy's memory) join the step
+        output, as EnvBase's step keeps them, and replace their root entries. ``primed``: the keys
+        of a zero ``TensorDictPrimer`` (:class:`PrimedEnv`); as the primer does, they are copied
+        into the step output where the policy did not renew them, and zeroed in the finished
+        worlds even when every world finished."""
+        preset = tensordict.get("next", None)
         step = self._step(tensordict)
+        root = tensordict if preset is None else tensordict.exclude("next")
+        if preset is not None:  # the env's own outputs win, as in EnvBase.step
+            step.update(preset.exclude(*step.keys(True, True)))
+        stepped = set(step.keys(True, True))
+        for key in primed.difference(stepped):  # TensorDictPrimer's step: carried if not renewed
+            step.set(key, root.get(key))
+            stepped.add(key)
+        carried = [(key, root.get(key)) for key in root.keys(True, True)
+                   if key not in self._not_carried and key not in stepped]
         tensordict.set("next", step)
         finished = np.flatnonzero(self._flags[0])  # the step's done flags, before a reset restages them
         if finished.size == 0:
@@ -190,9 +212,10 @@ class HumanoidWbcTorchEnv(EnvBase):
         done = step.get("done").view(-1)
         self.task.reset(finished)
         following = self._output(with_reward=False)
+        carried += [(key, step.get(key)) for key in stepped.difference(self._not_carried)]
         everyone = finished.size == self.num_worlds  # TorchRL then merges by update: kept as they are
         for key, value in carried:
-            if not everyone:
+            if key in primed or not everyone:
                 value = value.masked_fill(done.view(-1, *[1] * (value.ndim - 1)), 0)
             following.set(key, value)
         return tensordict, following
@@ -203,3 +226,25 @@ class HumanoidWbcTorchEnv(EnvBase):
     def close(self, *, raise_if_closed: bool = True) -> None:
         self.task.close()
         super().close(raise_if_closed=raise_if_closed)
+
+
+class PrimedEnv(TransformedEnv):
+    """The env with entries that are zero at every (partial) reset, such as a recurrent policy's
+    memory: ``TransformedEnv(env, TensorDictPrimer(specs))`` whose ``step_and_maybe_reset`` stays
+    the env's own. Inside a rollout such a primer only carries an entry the policy did not renew
+    and zeroes it where worlds reset, which the env's own path does for ``primed`` keys;
+    TorchRL's generic path (about 1 ms more per step at 64 worlds) runs once another transform is
+    appended."""
+
+    def __init__(self, env: HumanoidWbcTorchEnv, specs: Composite):
+        primer = TensorDictPrimer(specs, reset_key="_reset", expand_specs=False)
+        super().__init__(env, primer)
+        self._primer = primer
+        self._primed_keys = frozenset(specs.keys(True, True))
+
+    def _step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        base = self.base_env
+        # The primer has no post-step hook; the base env's own is checked by has_own_step_and_reset.
+        if self.transform is self._primer and base.has_own_step_and_reset(tensordict):
+            return base.own_step_and_maybe_reset(tensordict, primed=self._primed_keys)
+        return super()._step_and_maybe_reset(tensordict)

@@ -179,6 +179,20 @@ def test_partial_reset_only_resets_flagged_worlds(envs):
     torch.testing.assert_close(rows[[1, 3], :14], first[:, None].expand(2, 14, -1), rtol=0, atol=0)
 
 
+def step_both_paths(fast, generic, td_fast, td_generic):
+    """``fast.step_and_maybe_reset`` and EnvBase's generic one on ``generic``, asserting that they
+    give the same tensordicts, every key; returns the step output and both next roots."""
+    from torchrl.envs import EnvBase
+
+    out_fast, td_fast = fast.step_and_maybe_reset(td_fast)
+    out_generic, td_generic = EnvBase._step_and_maybe_reset(generic, td_generic)
+    assert set(out_fast.keys(True, True)) == set(out_generic.keys(True, True))
+    assert (out_fast == out_generic).all()
+    assert set(td_fast.keys(True, True)) == set(td_generic.keys(True, True))
+    assert (td_fast == td_generic).all()
+    return out_fast, td_fast, td_generic
+
+
 @pytest.mark.parametrize("config", [dict(num_worlds=6, seed=2),  # worlds fall one by one
                                     dict(num_worlds=3, seed=0, episode_length_s=0.1, **DETERMINISTIC)])
 def test_step_and_maybe_reset_matches_torchrl_generic_path(envs, config):
@@ -186,8 +200,6 @@ def test_step_and_maybe_reset_matches_torchrl_generic_path(envs, config):
     with keys the env does not produce (at the root and in a group, as a policy's extras are)
     carried over: zeroed in the finished worlds by both, except when every world finished
     together (the second case: all episodes are cut short at once), where both keep them."""
-    from torchrl.envs import EnvBase
-
     fast, generic = envs(**config), envs(**config)
     n = fast.num_worlds
     td_fast, td_generic = fast.reset(), generic.reset()
@@ -200,12 +212,7 @@ def test_step_and_maybe_reset_matches_torchrl_generic_path(envs, config):
             td.update({(g, "action"): a for g, a in actions.items()})
             td.set("carried", torch.ones(n, 2))
             td.set(("lower", "logits"), torch.full((n, 1, 3), 2.0))
-        out_fast, td_fast = fast.step_and_maybe_reset(td_fast)
-        out_generic, td_generic = EnvBase._step_and_maybe_reset(generic, td_generic)
-        assert set(out_fast.keys(True, True)) == set(out_generic.keys(True, True))
-        assert (out_fast == out_generic).all()
-        assert set(td_fast.keys(True, True)) == set(td_generic.keys(True, True))
-        assert (td_fast == td_generic).all()
+        out_fast, td_fast, td_generic = step_both_paths(fast, generic, td_fast, td_generic)
         finished = out_fast["next", "done"].squeeze(-1)
         resets += int(finished.sum())
         zeroed = finished & ~finished.all()
@@ -213,6 +220,60 @@ def test_step_and_maybe_reset_matches_torchrl_generic_path(envs, config):
         assert (td_fast["lower", "logits"][zeroed] == 0).all()
         assert (td_fast["lower", "logits"][~zeroed] == 2).all()
     assert resets >= 3
+
+
+@pytest.mark.parametrize("config", [dict(num_worlds=6, seed=2),
+                                    dict(num_worlds=3, seed=0, episode_length_s=0.1, **DETERMINISTIC)])
+def test_primed_env_keeps_its_own_step_and_matches_the_generic_path(envs, config):
+    """A PrimedEnv (a recurrent policy's memory declared by a zero TensorDictPrimer) steps through
+    the env's own step_and_maybe_reset and gives what TorchRL's generic path through the primer
+    gives: the policy's successors written under "next" become the next root's memory, zeroed
+    where worlds reset, also when every world finished together."""
+    from torchrl.data import Composite, Unbounded
+
+    from jaeger_marl.envs.torchrl_env import PrimedEnv
+
+    n = config["num_worlds"]
+    specs = lambda: Composite(memory=Unbounded((n, 4, 2)), memory_valid=Unbounded((n, 4), dtype=torch.bool),
+                              shape=(n,))
+    fast, generic = (PrimedEnv(envs(**config), specs()) for _ in range(2))
+    td_fast, td_generic = fast.reset(), generic.reset()
+    assert (td_fast["memory"] == 0).all() and not td_fast["memory_valid"].any()
+    calls = []
+    own = fast.base_env.own_step_and_maybe_reset
+    fast.base_env.own_step_and_maybe_reset = lambda *a, **k: calls.append(1) or own(*a, **k)
+    rng = np.random.default_rng(0)
+    resets, remembered = 0, 0
+    for step in range(60):
+        actions = group_actions(fast, rng)
+        for td in (td_fast, td_generic):
+            td.update(actions)
+            td.set("carried", torch.ones(n, 2))
+            if step % 7 != 3:  # the policy renews its memory; on the others the primer carries it
+                td.set(("next", "memory"), td["memory"] + 1)
+                td.set(("next", "memory_valid"), torch.ones(n, 4, dtype=torch.bool))
+        out_fast, td_fast, td_generic = step_both_paths(fast, generic, td_fast, td_generic)
+        finished = out_fast["next", "done"].squeeze(-1)
+        resets += int(finished.sum())
+        assert (td_fast["memory"][finished] == 0).all() and not td_fast["memory_valid"][finished].any()
+        remembered = max(remembered, int(td_fast["memory"].max()))
+    assert len(calls) == 60 and resets >= 3 and remembered >= 3
+
+
+def test_primed_env_with_another_transform_takes_torchrl_generic_path(envs):
+    """Transforms appended to a PrimedEnv are run: its own path steps the base env only."""
+    from torchrl.data import Composite, Unbounded
+    from torchrl.envs import StepCounter
+
+    from jaeger_marl.envs.torchrl_env import PrimedEnv
+
+    env = PrimedEnv(envs(num_worlds=2, seed=1), Composite(memory=Unbounded((2, 3)), shape=(2,)))
+    env.append_transform(StepCounter())
+    env.base_env.own_step_and_maybe_reset = lambda *a, **k: pytest.fail("the own path skipped a transform")
+    td = env.reset()
+    for _ in range(3):
+        _, td = env.step_and_maybe_reset(td.update(group_actions(env, np.random.default_rng(1))))
+    assert td["step_count"].view(-1).tolist() == [3, 3] and (td["memory"] == 0).all()
 
 
 def test_a_reset_flagged_in_a_group_resets_only_that_world(envs):
