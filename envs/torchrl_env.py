@@ -186,11 +186,14 @@ class HumanoidWbcTorchEnv(EnvBase):
         That generic path masks every leaf against a reset output and costs about as much again
         as the env's own output.
 
-        Successors a policy wrote under ``"next"`` (a recurrent policy's memory) join the step
-        output, as EnvBase's step keeps them, and replace their root entries. ``primed``: the keys
-        of a zero ``TensorDictPrimer`` (:class:`PrimedEnv`); as the primer does, they are copied
-        into the step output where the policy did not renew them, and zeroed in the finished
-        worlds even when every world finished."""
+        What a policy wrote under ``"next"`` joins the step output, as EnvBase's step keeps it;
+        the next root takes from it only what the specs declare, as step_mdp does. ``primed``:
+        the keys of a zero ``TensorDictPrimer`` (:class:`PrimedEnv`), declared by the primer, so
+        their successors (a recurrent policy's memory) replace the root's entries; as the primer
+        does, they are copied into the step output where the policy did not renew them, and
+        zeroed in the finished worlds even when every world finished."""
+        if tensordict.device != self.device:
+            tensordict = tensordict.to(self.device)
         preset = tensordict.get("next", None)
         step = self._step(tensordict)
         root = tensordict if preset is None else tensordict.exclude("next")
@@ -199,20 +202,20 @@ class HumanoidWbcTorchEnv(EnvBase):
         stepped = set(step.keys(True, True))
         for key in primed.difference(stepped):  # TensorDictPrimer's step: carried if not renewed
             step.set(key, root.get(key))
-            stepped.add(key)
+        undeclared = stepped.difference(self._not_carried, primed)  # they stay under "next" only
         carried = [(key, root.get(key)) for key in root.keys(True, True)
-                   if key not in self._not_carried and key not in stepped]
+                   if key not in self._not_carried and key not in primed]
         tensordict.set("next", step)
         finished = np.flatnonzero(self._flags[0])  # the step's done flags, before a reset restages them
         if finished.size == 0:
-            following = step.exclude(*self.reward_keys)
+            following = step.exclude(*self.reward_keys, *undeclared)
             for key, value in carried:
                 following.set(key, value)
             return tensordict, following
         done = step.get("done").view(-1)
         self.task.reset(finished)
         following = self._output(with_reward=False)
-        carried += [(key, step.get(key)) for key in stepped.difference(self._not_carried)]
+        carried += [(key, step.get(key)) for key in primed]
         everyone = finished.size == self.num_worlds  # TorchRL then merges by update: kept as they are
         for key, value in carried:
             if key in primed or not everyone:

@@ -198,7 +198,7 @@ def step_both_paths(fast, generic, td_fast, td_generic):
 def test_step_and_maybe_reset_matches_torchrl_generic_path(envs, config):
     """The env's own step_and_maybe_reset gives what EnvBase's generic one gives, resets included,
     with keys the env does not produce (at the root and in a group, as a policy's extras are)
-    carried over: zeroed in the finished worlds by both, except when every world finished
+    carried over, and an undeclared key written under "next" left there: zeroed in the finished worlds by both, except when every world finished
     together (the second case: all episodes are cut short at once), where both keep them."""
     fast, generic = envs(**config), envs(**config)
     n = fast.num_worlds
@@ -212,6 +212,7 @@ def test_step_and_maybe_reset_matches_torchrl_generic_path(envs, config):
             td.update({(g, "action"): a for g, a in actions.items()})
             td.set("carried", torch.ones(n, 2))
             td.set(("lower", "logits"), torch.full((n, 1, 3), 2.0))
+            td.set(("next", "hint"), torch.full((n, 1), 5.0))  # undeclared: step_mdp leaves it
         out_fast, td_fast, td_generic = step_both_paths(fast, generic, td_fast, td_generic)
         finished = out_fast["next", "done"].squeeze(-1)
         resets += int(finished.sum())
@@ -228,7 +229,8 @@ def test_primed_env_keeps_its_own_step_and_matches_the_generic_path(envs, config
     """A PrimedEnv (a recurrent policy's memory declared by a zero TensorDictPrimer) steps through
     the env's own step_and_maybe_reset and gives what TorchRL's generic path through the primer
     gives: the policy's successors written under "next" become the next root's memory, zeroed
-    where worlds reset, also when every world finished together."""
+    where worlds reset, also when every world finished together; undeclared keys under "next"
+    stay there, the root keeping its own entry."""
     from torchrl.data import Composite, Unbounded
 
     from jaeger_marl.envs.torchrl_env import PrimedEnv
@@ -249,6 +251,9 @@ def test_primed_env_keeps_its_own_step_and_matches_the_generic_path(envs, config
         for td in (td_fast, td_generic):
             td.update(actions)
             td.set("carried", torch.ones(n, 2))
+            td.set("extra", torch.ones(n, 1))  # undeclared under "next": the root's entry stays
+            td.set(("next", "extra"), torch.full((n, 1), 100.0))
+            td.set(("next", "lower", "hint"), torch.full((n, 1, 1), 5.0))
             if step % 7 != 3:  # the policy renews its memory; on the others the primer carries it
                 td.set(("next", "memory"), td["memory"] + 1)
                 td.set(("next", "memory_valid"), torch.ones(n, 4, dtype=torch.bool))
@@ -257,6 +262,7 @@ def test_primed_env_keeps_its_own_step_and_matches_the_generic_path(envs, config
         resets += int(finished.sum())
         assert (td_fast["memory"][finished] == 0).all() and not td_fast["memory_valid"][finished].any()
         remembered = max(remembered, int(td_fast["memory"].max()))
+        assert (td_fast["extra"] != 100).all() and ("lower", "hint") not in td_fast.keys(True)
     assert len(calls) == 60 and resets >= 3 and remembered >= 3
 
 
