@@ -17,7 +17,8 @@ from typing import Any, Optional
 import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
-from pettingzoo.utils.conversions import parallel_to_aec
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from jaeger_marl.robots.robot import as_slice
 from jaeger_marl.task import TaskConfig, WbcTask
@@ -54,8 +55,8 @@ class HumanoidWbcParallelEnv(ParallelEnv):
             for a in AGENTS}
         self.state_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.state_dim,), np.float32)
         self._actions = np.zeros((1, r.num_dof))
-        # (agent, its joints, its action shape); a contiguous joint group is a slice (no gather)
-        self._action_layout = [(a, as_slice(self.groups[a]), self.action_spaces[a].shape) for a in AGENTS]
+        # agent -> (its joints, its action shape); a contiguous joint group is a slice (no gather)
+        self._action_layout = {a: (as_slice(self.groups[a]), self.action_spaces[a].shape) for a in AGENTS}
         self._reward_keys = tuple(f"reward/{name}" for name in self.task.reward_terms)
         self._view = None  # a WorldRenderer or WorldViewer, made on first render()
 
@@ -99,11 +100,9 @@ class HumanoidWbcParallelEnv(ParallelEnv):
                 raise ValueError(f"actions: unknown agent(s) {unknown}; agents are {list(AGENTS)}")
             missing = [a for a in AGENTS if a not in actions]
             raise ValueError(f"actions: missing action for agent {missing[0]!r}")
-        for agent, joints, shape in self._action_layout:
-            action = actions[agent]
-            if getattr(action, "shape", None) != shape and np.shape(action) != shape:  # arrays first
-                raise ValueError(f"actions[{agent!r}]: expected shape {shape}, got {np.shape(action)}")
-            self._actions[0, joints] = action
+        row = self._actions[0]
+        for agent, (joints, shape) in self._action_layout.items():
+            _put_action(agent, actions[agent], shape, row, joints)
         t = self.task
         try:
             t.step(self._actions)
@@ -111,7 +110,7 @@ class HumanoidWbcParallelEnv(ParallelEnv):
             bad = [a for a in AGENTS if not np.isfinite(self._actions[0, self.groups[a]]).all()]
             if not bad:  # some other error: let it through as raised
                 raise
-            raise ValueError(f"actions[{bad[0]!r}]: contains NaN or inf") from None
+            raise _not_finite(bad[0]) from None
         reward, term, trunc = t.reward.item(0), t.terminated.item(0), t.truncated.item(0)
         obs, infos = self._observations(), self._infos()
         if term or trunc:
@@ -120,6 +119,15 @@ class HumanoidWbcParallelEnv(ParallelEnv):
             self.render()
         return (obs, dict.fromkeys(AGENTS, reward), dict.fromkeys(AGENTS, term),
                 dict.fromkeys(AGENTS, trunc), infos)
+
+    def check_action(self, agent: str, action: Any) -> None:
+        """Raise the ``ValueError`` that ``step`` would raise for ``agent``'s ``action``, if any
+        (an AEC turn checks its own action this way, before the parallel step runs)."""
+        joints, shape = self._action_layout[agent]
+        row = np.zeros(self.task.robot.num_dof)
+        _put_action(agent, action, shape, row, joints)
+        if not np.isfinite(row[joints]).all():
+            raise _not_finite(agent)
 
     def state(self) -> np.ndarray:
         return self.task.state[0].copy()
@@ -144,6 +152,37 @@ class HumanoidWbcParallelEnv(ParallelEnv):
         self.task.close()
 
 
+def _put_action(agent: str, action: Any, shape: tuple[int, ...], row: np.ndarray, joints) -> None:
+    """``row[joints] = action``, or a ValueError naming ``agent``: a wrong shape, or not numbers."""
+    if getattr(action, "shape", None) != shape:  # arrays first: np.shape is slower
+        try:
+            got = np.shape(action)
+        except ValueError:  # a ragged sequence
+            got = "a ragged sequence"
+        if got != shape:
+            raise ValueError(f"actions[{agent!r}]: expected shape {shape}, got {got}")
+    try:
+        row[joints] = action
+    except (TypeError, ValueError):
+        raise ValueError(f"actions[{agent!r}]: not an array of numbers: {action!r:.80}") from None
+
+
+def _not_finite(agent: str) -> ValueError:
+    return ValueError(f"actions[{agent!r}]: contains NaN or inf")
+
+
+class _CheckedTurns(parallel_to_aec_wrapper):
+    """PettingZoo's AEC conversion, each agent's action checked on its own turn. The parallel step
+    checks them all after the last turn, when the conversion has stored the earlier ones: a
+    rejected action would stay stored and fail every later step until ``reset()``."""
+
+    def step(self, action):
+        agent = self.agent_selection
+        if not (self.terminations[agent] or self.truncations[agent]):
+            self.env.check_action(agent, action)
+        super().step(action)
+
+
 def parallel_env(robot: str = "h1", mode: str = "root", render_mode: Optional[str] = None,
                  **config: Any) -> HumanoidWbcParallelEnv:
     """The two-agent ParallelEnv. ``config`` keys are :class:`jaeger_marl.task.TaskConfig` fields."""
@@ -151,8 +190,9 @@ def parallel_env(robot: str = "h1", mode: str = "root", render_mode: Optional[st
 
 
 def raw_env(robot: str = "h1", mode: str = "root", render_mode: Optional[str] = None, **config: Any):
-    """The AEC version (PettingZoo's ``parallel_to_aec`` over :func:`parallel_env`)."""
-    return parallel_to_aec(parallel_env(robot, mode, render_mode, **config))
+    """The AEC version: PettingZoo's ``parallel_to_aec`` conversion over :func:`parallel_env`,
+    each agent's action checked on its own turn."""
+    return OrderEnforcingWrapper(_CheckedTurns(parallel_env(robot, mode, render_mode, **config)))
 
 
 env = raw_env

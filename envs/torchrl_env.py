@@ -31,6 +31,7 @@ from jaeger_marl.robots.robot import as_slice
 from jaeger_marl.task import TaskConfig, WbcTask
 
 GROUPS = ("upper", "lower")
+FLAGS = ("done", "terminated", "truncated")
 
 # TensorDict's public constructor checks every leaf's shape and device, about 30 µs for one of
 # our outputs. The leaves here are built to the specs (tests check them against check_env_specs),
@@ -56,10 +57,12 @@ class HumanoidWbcTorchEnv(EnvBase):
         self._action_layout = [(g, as_slice(idx), torch.Size((num_worlds, 1, idx.size)))
                                for g, idx in self.groups.items()]
         # Staging (float32) for the reward terms [N, terms] and the per-world scalars (the info
-        # scalars, then the reward); bool for the done / terminated / truncated flags.
+        # scalars, then each group's reward); bool for the done / terminated / truncated flags of
+        # the root and of each group. Every leaf gets its own rows: an in-place edit of one
+        # group's reward or flags (reward shaping) must not change another's.
         self._terms = np.zeros((num_worlds, len(self.reward_term_names)), dtype=np.float32)
-        self._scalars = np.zeros((len(self._info_scalars) + 1, num_worlds), dtype=np.float32)
-        self._flags = np.zeros((3, num_worlds, 1), dtype=bool)
+        self._scalars = np.zeros((len(self._info_scalars) + len(GROUPS), num_worlds), dtype=np.float32)
+        self._flags = np.zeros((3, 1 + len(GROUPS), num_worlds), dtype=bool)
         self._group_batch = torch.Size((num_worlds, 1))
         self._make_specs()
         # Input keys that a step's following root does not carry over: what a reset output holds
@@ -112,26 +115,23 @@ class HumanoidWbcTorchEnv(EnvBase):
         """Every world's observations, flags, reward and infos. Per-world scalars are gathered into
         arrays that are copied once each, the leaves being views of them: a step's fixed cost is
         per array and per leaf."""
-        t, n = self.task, self.num_worlds
+        t, n, k = self.task, self.num_worlds, len(self._info_scalars)
         self._terms.T[:] = t.reward_term_values()
-        scalars = self._scalars
-        scalars[0], scalars[1], scalars[2], scalars[3] = t.episode_return, t.steps, t.sim.diverged, t.reward
-        flags = self._flags[..., 0]
-        np.logical_or(t.terminated, t.truncated, out=flags[0])
-        flags[1], flags[2] = t.terminated, t.truncated
-        *info_scalars, reward = self._tensor(scalars).unbind(0)
-        done, terminated, truncated = self._tensor(self._flags).unbind(0)  # [N, 1] each
-        info = dict(zip(self._info_scalars, info_scalars), reward_terms=self._tensor(self._terms))
+        scalars, flags = self._scalars, self._flags
+        scalars[0], scalars[1], scalars[2], scalars[k:] = t.episode_return, t.steps, t.sim.diverged, t.reward
+        np.logical_or(t.terminated, t.truncated, out=flags[0, 0])
+        flags[1, 0], flags[2, 0] = t.terminated, t.truncated
+        flags[:, 1:] = flags[:, :1]  # both groups share the episode's flags, each in its own rows
+        scalars, flags = self._tensor(scalars), self._tensor(flags)
+        info = dict(zip(self._info_scalars, scalars[:k]), reward_terms=self._tensor(self._terms))
         out = {"state": self._tensor(t.state), "info": info,
-               "done": done, "terminated": terminated, "truncated": truncated}
-        # Both groups share the episode's flags (and the reward): the same [N, 1, 1] views.
-        shared = {"done": done.unsqueeze(1), "terminated": terminated.unsqueeze(1),
-                  "truncated": truncated.unsqueeze(1)}
-        if with_reward:
-            shared["reward"] = reward.view(n, 1, 1)
+               **dict(zip(FLAGS, flags[:, 0, :, None]))}  # [N, 1] each
         windows = {"upper": t.upper_obs, "lower": t.lower_obs}
-        for g in GROUPS:
-            group = {"observation": self._tensor(windows[g]).unsqueeze(1), **shared}
+        for i, g in enumerate(GROUPS):
+            group = {"observation": self._tensor(windows[g]).unsqueeze(1),
+                     **dict(zip(FLAGS, flags[:, 1 + i, :, None, None]))}  # [N, 1, 1] each
+            if with_reward:
+                group["reward"] = scalars[k + i].view(n, 1, 1)
             out[g] = _new_tensordict(group, batch_size=self._group_batch, device=self.device)
         return _new_tensordict(out, batch_size=self.batch_size, device=self.device)
 
@@ -206,7 +206,7 @@ class HumanoidWbcTorchEnv(EnvBase):
         carried = [(key, root.get(key)) for key in root.keys(True, True)
                    if key not in self._not_carried and key not in primed]
         tensordict.set("next", step)
-        finished = np.flatnonzero(self._flags[0])  # the step's done flags, before a reset restages them
+        finished = np.flatnonzero(self._flags[0, 0])  # the step's done flags, before a reset restages them
         if finished.size == 0:
             following = step.exclude(*self.reward_keys, *undeclared)
             for key, value in carried:

@@ -77,7 +77,10 @@ def kernel_input(value, shape: tuple[int, ...], name: str) -> np.ndarray:
     """
     if type(value) is np.ndarray and value.dtype is FLOAT64 and value.shape == shape and value.flags.carray:
         return value
-    array = np.require(value, np.float64, ("C", "A", "W", "E"))
+    try:
+        array = np.require(value, np.float64, ("C", "A", "W", "E"))
+    except (TypeError, ValueError):  # text, or a ragged sequence
+        raise ValueError(f"{name}: not an array of numbers of shape {shape}: {value!r:.80}") from None
     if array.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {array.shape}")
     return array

@@ -294,6 +294,8 @@ def test_infos_numeric_and_stable(make):
 @pytest.mark.parametrize("problem,agent,match", [
     ("missing", "lower", "'lower'"),
     ("shape", "upper", "'upper'.*shape"),
+    ("ragged", "lower", "'lower'.*shape.*ragged"),
+    ("text", "upper", "'upper'.*not an array of numbers"),
     ("nan", "lower", "'lower'.*NaN"),
     ("inf", "upper", "'upper'.*inf"),
 ])
@@ -305,11 +307,51 @@ def test_bad_actions_name_the_agent(make, problem, agent, match):
         del actions[agent]
     elif problem == "shape":
         actions[agent] = np.zeros(actions[agent].size + 1)
+    elif problem == "ragged":
+        actions[agent] = [0.0, [1.0, 2.0]]
+    elif problem == "text":
+        actions[agent] = np.full(actions[agent].shape, "x")
     else:
         actions[agent][2] = np.nan if problem == "nan" else np.inf
     with pytest.raises(ValueError, match=match):
         env.step(actions)
     assert env.task.steps[0] == 0
+
+
+def test_aec_bad_action_is_rejected_on_its_own_turn_and_the_episode_goes_on():
+    """The AEC env checks an agent's action on that agent's turn: the error names it, nothing is
+    stored, and the same turn taken again with a valid action continues as an env that never saw
+    the bad one."""
+    def aec(seed):
+        env = humanoid_wbc_v0.env(robot="h1", episode_length_s=1.0)
+        env.reset(seed=seed)
+        return env
+
+    env, clean = aec(3), aec(3)
+    bad = np.zeros(env.action_space("upper").shape, np.float32)
+    bad[1] = np.nan
+    assert env.agent_selection == "upper"
+    with pytest.raises(ValueError, match="'upper'.*NaN"):
+        env.step(bad)
+    assert env.agent_selection == "upper"
+    rng = np.random.default_rng(3)
+    for _ in range(6):  # three full turns of both agents
+        action = np.full(env.action_space(env.agent_selection).shape, rng.uniform(-1, 1), np.float32)
+        env.step(action)
+        clean.step(action)
+    np.testing.assert_array_equal(env.observe("lower"), clean.observe("lower"))
+    assert env.rewards == clean.rewards
+    env.close()
+    clean.close()
+
+
+def test_step_after_close_is_a_clear_error():
+    env = humanoid_wbc_v0.parallel_env("h1")
+    env.reset(seed=0)
+    env.close()
+    env.close()  # closing twice is fine
+    with pytest.raises(RuntimeError, match="closed"):
+        env.step(zero_actions(env))
 
 
 def test_unknown_option_rejected():

@@ -445,6 +445,22 @@ def test_amplitude_scale_range_checked(bad):
         TaskConfig(amplitude_scale=bad)
 
 
+@pytest.mark.parametrize("bad,match", [
+    ({"lin_vel_x": (float("nan"), 1.0)}, "lin_vel_x: invalid range"),
+    ({"yaw_rate": (-0.5, float("inf"))}, "yaw_rate: invalid range"),
+    ({"gait_period": 0.0}, "gait_period must be > 0"),
+    ({"episode_length_s": float("nan")}, "episode_length_s must be finite"),
+    ({"dof_vel_scale": float("inf")}, "dof_vel_scale must be finite"),
+    ({"standing_probability": 1.5}, r"standing_probability must be in \[0, 1\]"),
+    ({"reward_weights": {"orientation": float("nan")}}, "reward_weights must be finite"),
+])
+def test_non_finite_and_meaningless_options_rejected(bad, match):
+    """A NaN or inf option would reach every observation or reward without the physics
+    diverging (so no divergence reset would catch it); a zero gait period divides by zero."""
+    with pytest.raises(ValueError, match=match):
+        TaskConfig(**bad)
+
+
 # -------------------------------------------------------------------------------- terminations
 @pytest.mark.parametrize("robot", ["h1", "h1_2"])
 def test_falling_robot_terminates(tasks, robot):

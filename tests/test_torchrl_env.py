@@ -120,6 +120,18 @@ def test_reward_under_both_groups_is_the_task_reward(envs):
     assert torch.unique(nxt["upper", "reward"]).numel() == 3  # worlds have their own rewards
 
 
+def test_each_group_has_its_own_reward_and_flags(envs):
+    """Each group's reward and flags are its own tensors: shaping one group's reward in place, or
+    editing its flags, leaves the other group's and the root's as they were."""
+    env = envs(num_worlds=3, seed=0)
+    nxt = env.step(env.reset().update(group_actions(env, np.random.default_rng(0))))["next"]
+    lower_reward, root_done = nxt["lower", "reward"].clone(), nxt["done"].clone()
+    nxt["upper", "reward"] += 100.0
+    nxt["upper", "done"] |= True
+    torch.testing.assert_close(nxt["lower", "reward"], lower_reward, rtol=0, atol=0)
+    assert (nxt["done"] == root_done).all() and not nxt["lower", "done"].any()
+
+
 def test_done_flags_follow_the_task(envs):
     env = envs(num_worlds=2, seed=0, episode_length_s=0.1)  # 5 steps
     td = env.reset()

@@ -247,6 +247,8 @@ class BatchSim:
     # ------------------------------------------------------------------------------------ step
     def step(self, targets: np.ndarray) -> None:
         """Advance every world by one policy step towards joint position ``targets`` [N, dof] (rad)."""
+        if self._pool is None:
+            raise RuntimeError("step() on a closed simulator (its env was closed)")
         targets = kernel_input(targets, self.targets.shape, "targets")
         head = (self._head + 1) % self._depth
         status = self._before_rollout(self._arrays, targets, head)

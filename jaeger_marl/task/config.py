@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import numbers
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Mapping, Optional
@@ -12,6 +13,9 @@ from ..sim.randomization import Randomization
 
 MODES = ("root", "pose")
 CLIP_SETS = ("all", "train", "eval")
+# Durations, periods and limits that only make sense above zero (a zero gait period divides).
+POSITIVE = ("episode_length_s", "command_resample_s", "gait_period", "max_roll_pitch",
+            "max_contact_force", "soft_limit")
 
 # A scalar field's annotation -> the values it accepts (numpy scalars too), the type it stores.
 SCALAR_TYPES = {"float": (numbers.Real, float, "a real number"),
@@ -71,16 +75,28 @@ class TaskConfig:
         for name in ("lower_history", "upper_history"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        # A NaN or inf here would reach every observation or reward without the physics diverging.
+        for f in fields(self):
+            if f.type == "float" and not math.isfinite(getattr(self, f.name)):
+                raise ValueError(f"{f.name} must be finite, got {getattr(self, f.name)}")
         for name in ("lin_vel_x", "lin_vel_y", "yaw_rate"):
             lo, hi = getattr(self, name)
-            if lo > hi:
-                raise ValueError(f"{name}: range low > high: {(lo, hi)}")
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+                raise ValueError(f"{name}: invalid range {(lo, hi)} (finite, low <= high)")
+        for name in POSITIVE:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("standing_probability", "stance_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        bad = {k: v for k, v in self.reward_weights.items()
+               if not isinstance(v, numbers.Real) or not math.isfinite(v)}
+        if bad:
+            raise ValueError(f"reward_weights must be finite numbers, got {bad}")
         if self.clips not in CLIP_SETS:
             raise ValueError(f"clips must be one of {CLIP_SETS}, got {self.clips!r}")
         if not 0.0 < self.holdout_fraction < 1.0:
             raise ValueError(f"holdout_fraction must be in (0, 1), got {self.holdout_fraction}")
-        if self.episode_length_s <= 0:
-            raise ValueError(f"episode_length_s must be > 0, got {self.episode_length_s}")
         check_amplitude_scale(self.amplitude_scale)
         self.randomization = resolve_randomization(self.randomization)
 
