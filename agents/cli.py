@@ -8,6 +8,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from jaeger_marl.cli_args import output_file, positive_float, positive_int
+
 from .config import available_presets, available_recipes
 
 
@@ -103,6 +105,9 @@ def _train_rsl_rl(cfg, run_dir: Path | None, resume: bool):
     return run_dir, load_policy(policy)[1], {"policy": policy}
 
 
+TRAIN_DEFAULTS = {"robot": "h1", "mode": "root", "preset": "quick", "recipe": "jaeger"}
+
+
 def _train(args: argparse.Namespace) -> int:
     from jaeger_marl.atomic import atomic_write
 
@@ -110,15 +115,21 @@ def _train(args: argparse.Namespace) -> int:
     from .evaluate import markdown_table
     from .plots import learning_curve
 
+    given = ["--" + name.replace("_", "-") for name in (*TRAIN_DEFAULTS, "run_dir", "set")
+             if getattr(args, name)]
     if args.resume:
+        if given:
+            raise ValueError(f"--resume continues a run with its own config.json; it takes no "
+                             f"{', '.join(given)} (start a new run to change them)")
         run_dir = Path(args.resume)
         config_path = run_dir / "config.json"
         if not config_path.is_file():
             raise FileNotFoundError(f"--resume: no config.json in {run_dir}")
         cfg = TrainConfig.from_dict(json.loads(config_path.read_text()))
     else:
-        overrides = [f"run.robot={args.robot}", f"run.mode={args.mode}", *args.set]
-        cfg = load_config(args.preset, overrides, recipe=args.recipe)
+        chosen = {name: getattr(args, name) or default for name, default in TRAIN_DEFAULTS.items()}
+        overrides = [f"run.robot={chosen['robot']}", f"run.mode={chosen['mode']}", *args.set]
+        cfg = load_config(chosen["preset"], overrides, recipe=chosen["recipe"])
         run_dir = Path(args.run_dir) if args.run_dir else None
     train = _train_rsl_rl if cfg.recipe == "rsl_rl" else _train_mappo
     run_dir, actor, outputs = train(cfg, run_dir, bool(args.resume))
@@ -151,7 +162,8 @@ def _distill(args: argparse.Namespace) -> int:
     tables = {}
     for mode, teacher_path in (("root", args.root), ("pose", args.pose)):
         mode_cfg, teacher = load_policy(teacher_path)
-        cfg.run.mode = mode
+        # The student in the teacher's own task (its motion library too), as distillation trained it.
+        cfg.run.mode, cfg.task = mode, dict(mode_cfg.task)
         kw = dict(episodes=args.episodes, seconds=args.seconds, seed=args.seed)
         tables[mode] = {f"{mode} teacher": evaluate(mode_cfg, teacher, **kw),
                         "distilled student": evaluate(cfg, student, **kw)}
@@ -173,7 +185,10 @@ def _eval(args: argparse.Namespace) -> int:
     print(f"{cfg.run.robot}, {cfg.run.mode} mode: {args.episodes} robots x {args.seconds:g} s")
     print(markdown_table(rows))
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2))
+        from jaeger_marl.atomic import atomic_write
+
+        with atomic_write(args.json) as f:
+            f.write(json.dumps(rows, indent=2).encode())
     return 0
 
 
@@ -245,24 +260,25 @@ def _play(args: argparse.Namespace) -> int:
 
 def add_commands(sub) -> None:
     train = sub.add_parser("train", help="train the dual-level controller with MAPPO")
-    train.add_argument("--robot", default="h1", choices=("h1", "h1_2"))
-    train.add_argument("--mode", default="root", choices=("root", "pose"))
-    train.add_argument("--preset", default="quick", choices=available_presets(),
-                       help="sizes and budgets (default quick)")
-    train.add_argument("--recipe", default="jaeger", choices=available_recipes(),
+    # Defaults are filled in by _train (TRAIN_DEFAULTS), so that --resume can tell what was given.
+    train.add_argument("--robot", choices=("h1", "h1_2"), help="default h1")
+    train.add_argument("--mode", choices=("root", "pose"), help="default root")
+    train.add_argument("--preset", choices=available_presets(), help="sizes and budgets (default quick)")
+    train.add_argument("--recipe", choices=available_recipes(),
                        help="what is trained and how: the curriculum and the architecture (default jaeger)")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override a config value, e.g. ppo.lr=3e-4 or task.terrain=rough")
     train.add_argument("--run-dir", help="where to write the run (default runs/<name>)")
-    train.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its last checkpoint")
+    train.add_argument("--resume", metavar="RUN_DIR",
+                       help="continue a run from its last checkpoint, with the run's own config")
     train.set_defaults(func=_train)
 
     ev = sub.add_parser("eval", help="paper metrics of a checkpoint next to the zero-action policy")
     ev.add_argument("checkpoint", help="a checkpoint, an exported .onnx file, or an rsl_rl run's policy.pt")
-    ev.add_argument("--episodes", type=int, default=32)
-    ev.add_argument("--seconds", type=float, default=10.0)
+    ev.add_argument("--episodes", type=positive_int, default=32)
+    ev.add_argument("--seconds", type=positive_float, default=10.0)
     ev.add_argument("--seed", type=int, default=12345)
-    ev.add_argument("--json", help="also write the metrics to this file")
+    ev.add_argument("--json", type=output_file("eval.json"), help="also write the metrics to this file")
     ev.add_argument("--mode", choices=("root", "pose"),
                     help="evaluate in this mode instead of the training mode (distilled students)")
     ev.set_defaults(func=_eval)
@@ -271,23 +287,23 @@ def add_commands(sub) -> None:
     distill.add_argument("--root", required=True, help="checkpoint of the root-mode teacher")
     distill.add_argument("--pose", required=True, help="checkpoint of the pose-mode teacher")
     distill.add_argument("--run-dir", default="runs/distilled")
-    distill.add_argument("--frames", type=int, default=500_000)
-    distill.add_argument("--lr", type=float, default=3e-4)
-    distill.add_argument("--episodes", type=int, default=32)
-    distill.add_argument("--seconds", type=float, default=10.0)
+    distill.add_argument("--frames", type=positive_int, default=500_000)
+    distill.add_argument("--lr", type=positive_float, default=3e-4)
+    distill.add_argument("--episodes", type=positive_int, default=32)
+    distill.add_argument("--seconds", type=positive_float, default=10.0)
     distill.add_argument("--seed", type=int, default=12345)
     distill.set_defaults(func=_distill)
 
     export = sub.add_parser("export", help="a checkpoint's policy as ONNX, for onnxruntime on the robot")
     export.add_argument("checkpoint")
-    export.add_argument("--out", default="policy.onnx")
+    export.add_argument("--out", type=output_file("policy.onnx", (".onnx",)), default=Path("policy.onnx"))
     export.set_defaults(func=_export)
 
     play = sub.add_parser("play", help="render a checkpoint's policy to a video (headless)")
     play.add_argument("checkpoint", help="a checkpoint, an exported .onnx file, or an rsl_rl run's policy.pt")
-    play.add_argument("--video", default="play.mp4")
-    play.add_argument("--seconds", type=float, default=10.0)
+    play.add_argument("--video", type=output_file("play.mp4"), default=Path("play.mp4"))
+    play.add_argument("--seconds", type=positive_float, default=10.0)
     play.add_argument("--seed", type=int, default=0)
-    play.add_argument("--width", type=int, default=640)
-    play.add_argument("--height", type=int, default=480)
+    play.add_argument("--width", type=positive_int, default=640)
+    play.add_argument("--height", type=positive_int, default=480)
     play.set_defaults(func=_play)

@@ -196,4 +196,38 @@ def load_config(preset: str = "paper", overrides: list[str] = (), recipe: str = 
     _apply_file(cfg, RECIPES_DIR, recipe, "recipe")
     for text in overrides:
         apply(cfg, parse_override(text))
+    library = cfg.task.get("motion_library")
+    if isinstance(library, str):  # as typed, it would only resolve from the folder it was typed in
+        cfg.task["motion_library"] = str(Path(library).expanduser().resolve())
+    check(cfg)
     return cfg
+
+
+# Sizes and budgets that must be at least 1 (a zero divides or trains nothing).
+AT_LEAST_ONE = {"run": ("num_worlds", "total_frames", "checkpoint_every_frames", "eval_episodes",
+                        "torch_threads"),
+                "ppo": ("frames_per_batch", "num_epochs", "num_minibatches"),
+                "model": ("embed_dim", "num_heads", "num_blocks", "memory_length", "hidden_size")}
+
+
+def check(cfg: TrainConfig) -> None:
+    """Refuse a config that could not run, naming the setting, before anything is built."""
+    for section, names in AT_LEAST_ONE.items():
+        for name in names:
+            value = getattr(getattr(cfg, section), name)
+            if value < 1:
+                raise ValueError(f"{section}.{name} must be >= 1, got {value}")
+    if not cfg.ppo.lr > 0:
+        raise ValueError(f"ppo.lr must be > 0, got {cfg.ppo.lr}")
+    if cfg.run.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ValueError(f"run.device={cfg.run.device!r}, but this torch has no CUDA device "
+                             f"(torch {torch.__version__}); use run.device=cpu")
+    from jaeger_marl.task import TaskConfig
+
+    try:  # the task options, checked as the env will take them
+        TaskConfig.from_kwargs(mode=cfg.run.mode, **cfg.task)
+    except TypeError as exc:
+        raise ValueError(f"task: {exc}") from None

@@ -104,8 +104,6 @@ class DistillRun:
         if self.checkpoint_path.exists():
             raise FileExistsError(f"{self.dir} already holds a distilled student; choose another --run-dir")
         threads = TorchThreads(self.cfg.run.torch_threads, self.cfg.run.update_threads)
-        self.dir.mkdir(parents=True, exist_ok=True)  # only once every input has been checked
-        (self.dir / "config.json").write_text(json.dumps(self.cfg.to_dict(), indent=2))
         torch.manual_seed(self.cfg.run.seed)
 
         collectors, self.envs, self.teachers = [], {}, {}
@@ -136,6 +134,8 @@ class DistillRun:
         # Both teachers are dual-level, so one of them reads the recorded labels for either mode.
         self.loss = TeacherImitation(self.student, self.teachers["root"])
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=lr)
+        self.dir.mkdir(parents=True, exist_ok=True)  # only once every input has been checked
+        (self.dir / "config.json").write_text(json.dumps(self.cfg.to_dict(), indent=2))
         self.logger = RunLogger(self.dir)
         self.trainer = Trainer(collector=self.collector, total_frames=total_frames, frame_skip=1,
                                optim_steps_per_batch=self.cfg.ppo.num_minibatches, loss_module=self.loss,

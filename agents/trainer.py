@@ -47,6 +47,18 @@ def make_task(cfg: TrainConfig, num_worlds: int, seed: int | None = None) -> Wbc
                    seed=cfg.run.seed if seed is None else seed)
 
 
+def config_differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """The dotted keys whose values differ between two nested config dicts, as "key: a -> b"."""
+    out = []
+    for key in sorted(a.keys() | b.keys()):
+        x, y = a.get(key), b.get(key)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += config_differences(x, y, f"{prefix}{key}.")
+        elif x != y:
+            out.append(f"{prefix}{key}: {x!r} -> {y!r}")
+    return out
+
+
 def run_name(cfg: TrainConfig) -> str:
     return cfg.run.name or f"{cfg.run.robot}-{cfg.run.mode}-{cfg.recipe}-{cfg.preset}-s{cfg.run.seed}"
 
@@ -119,11 +131,12 @@ class MappoRun:
         self.dir = Path(run_dir) if run_dir is not None else fresh_run_dir(cfg)
         self.checkpoint_path = self.dir / "checkpoints" / "last.pt"
         saved = self._saved_state(resume)
-        self.dir.mkdir(parents=True, exist_ok=True)
-        (self.dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
-
         with_base = needs_base_companion(cfg.curriculum)
         self.env = make_env(cfg, companions={BASE: cfg.model} if with_base else None)
+        # Only now that the env could be built (motion library, task options): a failed start
+        # leaves no run directory behind.
+        self.dir.mkdir(parents=True, exist_ok=True)
+        (self.dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
         self.policy: ActorCritic = build_policy(self.env, cfg.model)
         self.companions = {BASE: self.policy.frozen_copy(BASE, (self.policy.transformer,))} if with_base else {}
         for module in (*self.policy.modules().values(), *self.companions.values()):
@@ -180,9 +193,10 @@ class MappoRun:
             return None
         state = ckpt.load(self.checkpoint_path)
         # Settings added since the checkpoint was written take their defaults in both.
-        if TrainConfig.from_dict(state["config"]).to_dict() != self.cfg.to_dict():
-            raise ValueError("the checkpoint was written with a different config; resume with the "
-                             "run's own config.json (jaeger-marl train --resume RUN_DIR)")
+        differ = config_differences(TrainConfig.from_dict(state["config"]).to_dict(), self.cfg.to_dict())
+        if differ:
+            raise ValueError(f"the checkpoint was written with a different config ({', '.join(differ)}); "
+                             "resume with the run's own config.json (jaeger-marl train --resume RUN_DIR)")
         return state
 
     # ------------------------------------------------------------------------------ hooks API

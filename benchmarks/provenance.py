@@ -3,13 +3,14 @@ machine, and how busy other processes kept it."""
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import subprocess
 import time
 from pathlib import Path
 from typing import Optional
+
+from jaeger_marl.cli_args import output_file
 
 HERE = Path(__file__).resolve().parent
 
@@ -19,15 +20,10 @@ HERE = Path(__file__).resolve().parent
 MEASURED = ("jaeger_marl", "agents", "envs", "benchmarks")
 
 
-def results_file(value: str) -> Path:
-    """``--out``'s argparse type: the markdown file a benchmark writes (its folder is made if
-    missing). Checked when the arguments are parsed, since a run takes minutes and a folder given
-    by mistake would otherwise only fail, its results lost, when they are written."""
-    path = Path(value)
-    if path.is_dir():
-        raise argparse.ArgumentTypeError(f"{value} is a folder; give the file to write, "
-                                         f"e.g. {path / 'results.md'}")
-    return path
+# ``--out``'s argparse type: the markdown file a benchmark writes (its folder is made if missing).
+# Checked when the arguments are parsed: a run takes minutes, and a folder given by mistake would
+# otherwise only fail, its results lost, when they are written.
+results_file = output_file("results.md")
 
 
 def git_revision() -> str:

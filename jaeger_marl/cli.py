@@ -7,6 +7,7 @@ import sys
 import time
 
 from . import MissingExtra
+from .cli_args import positive_float, positive_int
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -50,9 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("simulate", help="batched rollout of a robot with random PD targets")
     sim.add_argument("--robot", default="h1", choices=("h1", "h1_2"))
-    sim.add_argument("--worlds", type=int, default=64)
-    sim.add_argument("--threads", type=int, default=2)
-    sim.add_argument("--seconds", type=float, default=10.0, help="robot time per world")
+    sim.add_argument("--worlds", type=positive_int, default=64)
+    sim.add_argument("--threads", type=positive_int, default=2)
+    sim.add_argument("--seconds", type=positive_float, default=10.0, help="robot time per world")
     sim.add_argument("--terrain", default="flat", choices=("flat", "rough"))
     sim.add_argument("--randomize", action="store_true", help="paper's domain randomisation")
     sim.add_argument("--seed", type=int, default=0)
@@ -73,6 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, FileExistsError, MissingExtra) as exc:
         print(f"jaeger-marl: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # what was saved is whole: every file is written atomically
+        print("jaeger-marl: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -279,7 +279,7 @@ def test_an_existing_run_is_never_overwritten(tmp_path):
     run.train()
     run.close()
     before = {p.name: p.read_bytes() for p in (tmp_path / "a").rglob("*") if p.is_file()}
-    with pytest.raises(ValueError, match="different config"):
+    with pytest.raises(ValueError, match=r"different config \(ppo.lr: 0.0003 -> 0.01\)"):
         MappoRun(tiny_config("run.total_frames=64", "ppo.lr=1e-2"), tmp_path / "a",
                  progress_bar=False, resume=True)
     with pytest.raises(FileExistsError, match="--resume"):
@@ -341,6 +341,36 @@ def test_cli_reports_bad_config(capsys):
 
     assert main(["train", "--preset", "quick", "--set", "model.embed=3"]) == 2
     assert "model.embed" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("setting,message", [
+    ("run.num_worlds=0", "run.num_worlds must be >= 1"),
+    ("run.total_frames=-5", "run.total_frames must be >= 1"),
+    ("ppo.lr=-1", "ppo.lr must be > 0"),
+    ("task.bogus=1", "task: unknown task option(s) ['bogus']"),
+    ("task.gait_period=0", "gait_period must be > 0"),
+    ("task.motion_library='missing.npz'", "motion library not found"),
+])
+def test_a_failed_start_is_one_line_and_leaves_no_run_directory(tmp_path, monkeypatch, capsys, setting, message):
+    from jaeger_marl.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["train", "--mode", "pose", "--set", setting]) == 2
+    assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_resume_refuses_other_options_and_names_config_changes(tmp_path, capsys):
+    from jaeger_marl.cli import main
+
+    assert main(["train", "--resume", str(tmp_path), "--set", "run.total_frames=100", "--preset", "cpu"]) == 2
+    assert "it takes no --preset, --set" in capsys.readouterr().err
+
+
+def test_relative_motion_library_is_stored_absolute(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cfg = load_config("quick", ["task.motion_library='lib.npz'"])
+    assert cfg.task["motion_library"] == str(tmp_path / "lib.npz")
 
 
 def test_overrides_reach_the_task():
@@ -498,6 +528,13 @@ def test_cli_train_eval_play_export(tmp_path, capsys, monkeypatch):
     assert main(["play", ckpt, "--video", str(tmp_path / "odd.mp4"), "--width", "161"]) == 2
     assert "even sides" in capsys.readouterr().err and not (tmp_path / "odd.mp4").exists()
     assert main(["eval", str(tmp_path / "missing.pt")]) == 2
+    with pytest.raises(SystemExit):  # argparse refuses these before any work
+        main(["eval", ckpt, "--json", str(tmp_path)])  # a folder
+    with pytest.raises(SystemExit):
+        main(["export", ckpt, "--out", str(tmp_path / "policy.txt")])  # eval reads only .onnx
+    with pytest.raises(SystemExit):
+        main(["play", ckpt, "--width", "0"])
+    assert "--width: expected a number >= 1" in capsys.readouterr().err
     onnx_path = tmp_path / "deploy" / "policy.onnx"
     assert main(["export", ckpt, "--out", str(onnx_path)]) == 0
     assert "onnxruntime's actions match torch's" in capsys.readouterr().out

@@ -235,7 +235,7 @@ def test_split_keeps_the_pieces_of_one_capture_on_one_side():
 
 
 def test_split_needs_two_clips():
-    with pytest.raises(ValueError, match="at least 2 source motions"):
+    with pytest.raises(ValueError, match=r"come from 1 .*use clips='all'"):
         procedural_library(get_robot("h1"), 1, duration=1.0).split(0.5)
 
 

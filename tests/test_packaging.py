@@ -120,8 +120,20 @@ def test_cli_simulate_reports_throughput(capsys, tmp_path, monkeypatch):
     assert "10 policy steps" in out  # 0.2 s at 20 ms per policy step
 
 
-def test_cli_rejects_zero_worlds(capsys):
-    assert main(["simulate", "--worlds", "0"]) == 2
+def test_cli_rejects_zero_worlds_when_parsing(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["simulate", "--worlds", "0"])
     captured = capsys.readouterr()
-    assert "num_worlds" in captured.err
+    assert exit_.value.code == 2 and "--worlds: expected a number >= 1" in captured.err
     assert "policy steps/s" not in captured.out
+
+
+def test_ctrl_c_is_one_line_and_exit_status_130(monkeypatch, capsys):
+    import jaeger_marl.cli as cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_simulate", interrupted)
+    assert main(["simulate"]) == 130
+    assert capsys.readouterr().err == "jaeger-marl: interrupted\n"

@@ -135,6 +135,22 @@ def test_render_rgb_array(parallel, robot, mode):
         env.close()
 
 
+def test_frames_larger_than_the_model_framebuffer_render():
+    """The models declare a 640 x 480 offscreen framebuffer; a larger frame (a 720p video) grows it."""
+    from jaeger_marl.robots import get_robot
+    from jaeger_marl.sim import BatchSim
+    from jaeger_marl.sim.render import WorldRenderer
+
+    sim = BatchSim(get_robot("h1"), 1)
+    renderer = WorldRenderer(sim, width=1280, height=720)
+    try:
+        frame = renderer.render(0)
+        assert frame.shape == (720, 1280, 3) and frame.std() > 5.0
+    finally:
+        renderer.close()
+        sim.close()
+
+
 def test_render_without_mode_returns_none(make):
     env = make()
     env.reset(seed=0)

@@ -223,7 +223,7 @@ def test_unlabelled_poses_are_learned_through_the_keypoint_term_alone():
     assert crouch_error(with_crouch) < 0.5 * crouch_error(without)
     with pytest.raises(ValueError, match="unlabelled poses"):
         train_mlp(robot, pairs, config, log=lambda s: None, unlabelled=goal[:, :-3])
-    with pytest.raises(ValueError, match="invalid TrainConfig"):  # a batch with no labelled row
+    with pytest.raises(ValueError, match="unlabelled_fraction must be in"):  # a batch with no labelled row
         TrainConfig(batch=4, unlabelled_fraction=0.9)
     motion = procedural_motion(2.0, seed=3)
     fit = fit_skeleton(robot, motion, kps)

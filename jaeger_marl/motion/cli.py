@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+from ..cli_args import non_negative_int, output_file, positive_float, positive_int
+
 
 def _progress(items, desc: str, unit: str):
     """tqdm when it is installed, else a plain counter on stderr."""
@@ -68,11 +70,11 @@ def _add_source_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--smpl-model-dir", metavar="DIR", help="folder with smplh/ or smplx/ model files (AMASS)")
     p.add_argument("--bvh-scale", default="cm", help="metres per BVH unit, or m|cm|mm|inch|cmu")
     p.add_argument("--bvh-up-axis", default="y", choices=("y", "z"))
-    p.add_argument("--procedural", type=int, default=0, metavar="N", help="add N procedural clips")
-    p.add_argument("--clip-seconds", type=float, default=15.0, help="length of procedural clips")
+    p.add_argument("--procedural", type=non_negative_int, default=0, metavar="N", help="add N procedural clips")
+    p.add_argument("--clip-seconds", type=positive_float, default=15.0, help="length of procedural clips")
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the procedural clips (train-retargeter: also the training seed)")
-    p.add_argument("--ik-iterations", type=int, default=300)
+    p.add_argument("--ik-iterations", type=positive_int, default=300)
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (the IK's small tensors gain little from more, and "
                         "oversubscribed cores make torch's spinning threads far slower)")
@@ -166,8 +168,13 @@ def _train(args: argparse.Namespace) -> int:
 def _fetch_clips(args: argparse.Namespace) -> int:
     from .sources.holosoma import fetch_climb, fetch_omomo
 
-    for label, paths in (("OMOMO (box carrying)", fetch_omomo(args.dir)),
-                         ("climbing mocap", fetch_climb(args.dir))):
+    if Path(args.dir).exists() and not Path(args.dir).is_dir():
+        raise ValueError(f"{args.dir}: not a folder; give the cache folder to fetch the clips into")
+    try:
+        fetched = (("OMOMO (box carrying)", fetch_omomo(args.dir)), ("climbing mocap", fetch_climb(args.dir)))
+    except (RuntimeError, OSError) as exc:  # pip's failure (offline, no space) or the folder's
+        raise ValueError(f"fetch-clips into {args.dir}: {exc}") from None
+    for label, paths in fetched:
         print(f"{label}: {len(paths)} clips in {paths[0].parent}")
     return 0
 
@@ -195,15 +202,16 @@ def add_commands(subparsers) -> None:
     p.add_argument("--weights", metavar="NPZ", help="MLP weights (default: the shipped ones)")
     p.add_argument("--smoothness", type=float, help="IK temporal smoothness weight (0 = every frame on its "
                    "own; default: the teacher's TEACHER_SMOOTHNESS)")
-    p.add_argument("--out", required=True, help="motion library to write (the env's motion_library=)")
+    p.add_argument("--out", required=True, type=output_file("library.npz"),
+                   help="motion library to write (the env's motion_library=)")
     p.set_defaults(func=_retarget)
 
     t = subparsers.add_parser("train-retargeter", help="train the MLP retargeter on IK-teacher pairs")
     _add_source_options(t)
-    t.add_argument("--steps", type=int, default=20000)
-    t.add_argument("--batch", type=int, default=512)
-    t.add_argument("--lr", type=float, default=2e-3)
-    t.add_argument("--hidden", type=int, default=128)
+    t.add_argument("--steps", type=positive_int, default=20000)
+    t.add_argument("--batch", type=positive_int, default=512)
+    t.add_argument("--lr", type=positive_float, default=2e-3)
+    t.add_argument("--hidden", type=positive_int, default=128)
     t.add_argument("--activation", default="silu", choices=("silu", "relu"))
     t.add_argument("--keypoint-weight", type=float, default=50.0,
                    help="weight of the mean keypoint distance (m; joint angles clamped to their "
@@ -218,7 +226,7 @@ def add_commands(subparsers) -> None:
                         "the labelled clips'")
     t.add_argument("--unlabelled-fraction", type=float, default=0.25,
                    help="share of each batch drawn from the unlabelled poses")
-    t.add_argument("--out", required=True, help="weights file to write (.npz)")
+    t.add_argument("--out", required=True, type=output_file("mlp.npz"), help="weights file to write (.npz)")
     t.set_defaults(func=_train)
 
     f = subparsers.add_parser("fetch-clips", help="fetch the real human clips of holosoma-retargeting "

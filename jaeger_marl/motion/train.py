@@ -124,11 +124,16 @@ class TrainConfig:
     def __post_init__(self):
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
-        if (self.hidden < 1 or self.steps < 1 or self.batch < 1 or not self.learning_rate > 0
-                or not self.keypoint_weight >= 0 or not self.input_noise >= 0
-                or not 0 <= self.unlabelled_fraction < 1
-                or round(self.unlabelled_fraction * self.batch) >= self.batch):  # no labelled row left
-            raise ValueError(f"invalid TrainConfig {self}")
+        problems = [f"{name} must be {rule}, got {getattr(self, name)}" for name, rule, ok in (
+            ("hidden", ">= 1", self.hidden >= 1), ("steps", ">= 1", self.steps >= 1),
+            ("batch", ">= 1", self.batch >= 1), ("learning_rate", "> 0", self.learning_rate > 0),
+            ("keypoint_weight", ">= 0", self.keypoint_weight >= 0),
+            ("input_noise", ">= 0", self.input_noise >= 0),
+            ("unlabelled_fraction", "in [0, 1) and leave labelled rows in a batch",
+             0 <= self.unlabelled_fraction < 1 and round(self.unlabelled_fraction * self.batch) < self.batch),
+        ) if not ok]
+        if problems:
+            raise ValueError("retargeter training: " + "; ".join(problems))
 
 
 def _network(n_in: int, hidden: int, n_out: int, act: str):

@@ -27,6 +27,8 @@ class WorldRenderer(WorldView):
 
     def __init__(self, sim, width: int = 640, height: int = 480, distance: float = 3.0):
         super().__init__(sim)
+        offscreen = sim.model.vis.global_  # the offscreen framebuffer must hold the frame
+        offscreen.offwidth, offscreen.offheight = max(offscreen.offwidth, width), max(offscreen.offheight, height)
         self._renderer = mujoco.Renderer(sim.model, height=height, width=width)
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING

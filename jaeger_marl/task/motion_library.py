@@ -189,7 +189,9 @@ class MotionLibrary:
         sources = [source_motion(name) for name in self.names]
         motions = list(dict.fromkeys(sources))
         if len(motions) < 2:
-            raise ValueError("need clips of at least 2 source motions to hold some out")
+            raise ValueError(f"clips='train' or 'eval' holds out whole source motions, but this library's "
+                             f"clips come from {len(motions)} ({motions}); use clips='all' "
+                             f"(--set task.clips=all) or retarget more motions")
         order = np.random.default_rng(seed).permutation(len(motions))
         n_eval = min(len(motions) - 1, max(1, int(round(holdout_fraction * len(motions)))))
         held_out = {motions[i] for i in order[:n_eval]}

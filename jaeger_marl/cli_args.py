@@ -1,0 +1,50 @@
+"""argparse types shared by the command line and the benchmarks: bad values fail when the
+arguments are parsed, not after minutes of work whose results would then be lost."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Callable, Optional
+
+
+def output_file(example: str, suffixes: Optional[tuple[str, ...]] = None) -> Callable[[str], Path]:
+    """The type of an option naming a file to write: not a folder (``example`` is the file name
+    the message suggests in it) and, with ``suffixes``, one of those suffixes."""
+    def parse(value: str) -> Path:
+        path = Path(value)
+        if path.is_dir():
+            raise argparse.ArgumentTypeError(f"{value} is a folder; give the file to write, "
+                                             f"e.g. {path / example}")
+        if suffixes and path.suffix.lower() not in suffixes:
+            raise argparse.ArgumentTypeError(f"{value}: expected a {' or '.join(suffixes)} file")
+        return path
+    return parse
+
+
+def _whole_number(value: str, lowest: int) -> int:
+    try:
+        number = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {value!r}") from None
+    if number < lowest:
+        raise argparse.ArgumentTypeError(f"expected a number >= {lowest}, got {value}")
+    return number
+
+
+def positive_int(value: str) -> int:
+    return _whole_number(value, 1)
+
+
+def non_negative_int(value: str) -> int:
+    return _whole_number(value, 0)
+
+
+def positive_float(value: str) -> float:
+    try:
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {value!r}") from None
+    if not 0.0 < number < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {value}")
+    return number
