@@ -162,8 +162,7 @@ def _distill(args: argparse.Namespace) -> int:
     tables = {}
     for mode, teacher_path in (("root", args.root), ("pose", args.pose)):
         mode_cfg, teacher = load_policy(teacher_path)
-        # The student in the teacher's own task (its motion library too), as distillation trained it.
-        cfg.run.mode, cfg.task = mode, dict(mode_cfg.task)
+        cfg.in_mode(mode)  # the student in the teacher's own task, as distillation trained it
         kw = dict(episodes=args.episodes, seconds=args.seconds, seed=args.seed)
         tables[mode] = {f"{mode} teacher": evaluate(mode_cfg, teacher, **kw),
                         "distilled student": evaluate(cfg, student, **kw)}
@@ -180,7 +179,7 @@ def _eval(args: argparse.Namespace) -> int:
 
     cfg, actor = load_policy(args.checkpoint)
     if args.mode:
-        cfg.run.mode = args.mode
+        cfg.in_mode(args.mode)
     rows = compare(cfg, actor, args.episodes, args.seconds, args.seed)
     print(f"{cfg.run.robot}, {cfg.run.mode} mode: {args.episodes} robots x {args.seconds:g} s")
     print(markdown_table(rows))

@@ -96,8 +96,17 @@ class TrainConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     task: dict[str, Any] = field(default_factory=dict)  # TaskConfig overrides
+    # A distilled student's task settings per mode (its teachers'), which `task` takes when the
+    # student is evaluated in that mode; empty for a policy of one mode.
+    mode_tasks: dict[str, dict[str, Any]] = field(default_factory=dict)
     preset: str = "paper"
     recipe: str = "rl"
+
+    def in_mode(self, mode: str) -> None:
+        """Switch to ``mode`` for evaluation, with that mode's task settings if it has its own."""
+        self.run.mode = mode
+        if mode in self.mode_tasks:
+            self.task = dict(self.mode_tasks[mode])
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON data, as ``config.json`` holds it (tuples become lists): a run's config

@@ -93,6 +93,7 @@ class DistillRun:
             raise ValueError(f"the teachers are for different robots: {sorted(robots)}")
         self.cfg = TrainConfig.from_dict(loaded["root"][0].to_dict())  # the student: the root teacher's sizes
         self.cfg.run.total_frames, self.cfg.recipe = total_frames, "distilled"
+        self.cfg.mode_tasks = {mode: dict(cfg.task) for mode, (cfg, _) in loaded.items()}
         self.cfg.curriculum.stages = ("rl",)
         half, worlds = self.cfg.ppo.frames_per_batch // 2, self.cfg.run.num_worlds // 2
         if worlds < 1 or half % worlds:

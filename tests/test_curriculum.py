@@ -10,7 +10,7 @@ import pytest
 import torch
 from torchrl.envs.utils import step_mdp
 
-from jaeger_marl.agents.config import available_recipes, load_config
+from jaeger_marl.agents.config import TrainConfig, available_recipes, load_config
 from jaeger_marl.agents.curriculum import BaseKL, UpperImitation, check_stages, gaussian_kl
 from jaeger_marl.agents.policy import build_policy
 from jaeger_marl.agents.trainer import MappoRun, make_env
@@ -250,8 +250,11 @@ def test_rsl_rl_recipe_trains_and_evaluates_through_the_cli(tmp_path, capsys):
 def teachers(tmp_path_factory):
     root = tmp_path_factory.mktemp("teachers")
     paths = {}
+    # the pose teacher's task differs from the root teacher's: its own set of clips
+    own_task = {"root": [], "pose": ["task.procedural_clips=6"]}
     for mode in ("root", "pose"):
-        run = MappoRun(tiny("rl", f"run.mode={mode}", "run.total_frames=64"), root / mode, progress_bar=False)
+        run = MappoRun(tiny("rl", f"run.mode={mode}", "run.total_frames=64", *own_task[mode]), root / mode,
+                       progress_bar=False)
         run.train()
         run.close()
         paths[mode] = run.checkpoint_path
@@ -277,6 +280,13 @@ def test_distillation_fits_the_matching_teacher_in_both_modes(teachers, tmp_path
         assert len(losses) >= 4 and losses[-1] < losses[0]
     state = torch.load(path, weights_only=False)
     assert state["config"]["recipe"] == "distilled" and set(state["modules"]) == {"upper", "lower", "critic"}
+    # evaluated in a mode, the student takes that mode's teacher's task (eval --mode, distill)
+    student = TrainConfig.from_dict(state["config"])
+    for mode in ("root", "pose"):
+        student.in_mode(mode)
+        teacher = TrainConfig.from_dict(torch.load(teachers[mode], weights_only=False)["config"])
+        assert student.run.mode == mode and student.task == teacher.task
+    assert student.task["procedural_clips"] == 6
     with pytest.raises(FileExistsError, match="already holds"):
         DistillRun(teachers, tmp_path / "student", total_frames=64, progress_bar=False)
 
