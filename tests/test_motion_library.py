@@ -269,6 +269,14 @@ def test_library_for_the_wrong_robot_rejected(tmp_path):
         humanoid_wbc_v0.parallel_env("h1", mode="pose", motion_library=str(path))
 
 
+def test_library_naming_another_robot_rejected_even_with_matching_joints():
+    """The robot field counts on its own: a file that says h1_2 is refused for h1."""
+    lib = procedural_library(get_robot("h1"), 2, duration=1.0)
+    renamed = MotionLibrary("h1_2", lib.joint_names, lib.clips)
+    with pytest.raises(ValueError, match="is for robot 'h1_2', not 'h1'"):
+        renamed.check_robot("h1", get_robot("h1").joint_names)
+
+
 def test_missing_library_path_rejected(tmp_path):
     with pytest.raises(FileNotFoundError, match="absent.npz"):
         humanoid_wbc_v0.parallel_env("h1", motion_library=str(tmp_path / "absent.npz"))

@@ -242,8 +242,28 @@ def test_shipped_default_weights(name, motion):
     np.testing.assert_array_equal(mlp.joint_upper, robot.joint_range[:, 1])
     (clip,) = Retargeter(robot, mlp).retarget(motion)
     assert clip.keypoint_error.mean() < 0.06  # held-out seed; the IK teacher gets ~0.02-0.03
-    with pytest.raises(ValueError, match="h1"):
-        mlp.check_robot(get_robot("h1_2" if name == "h1" else "h1"))
+    other = get_robot("h1_2" if name == "h1" else "h1")
+    with pytest.raises(ValueError, match=f"for robot '{name}'"):
+        mlp.check_robot(other)
+    with pytest.raises(ValueError, match=f"for robot '{name}'"):  # the Python pipeline checks too
+        Retargeter(other, mlp)
+    with pytest.raises(ValueError, match=f"sizes the subject to '{other.name}'"):  # same keypoint names
+        StreamingRetargeter(mlp, fit_skeleton(other, motion, robot_keypoints(other)))
+
+
+@pytest.mark.parametrize("field,value", [("joint_lower", np.nan), ("out_std", 0.0), ("joint_upper", -10.0)])
+def test_weights_with_bad_limits_or_normalisation_are_refused(field, value):
+    """The limits clip every output: NaN or crossed limits would let NaN or out-of-range angles out."""
+    import dataclasses
+
+    mlp = load_default("h1")
+    bad = getattr(mlp, field).copy()
+    bad[0] = value
+    with pytest.raises(ValueError, match="joint limits contain NaN/inf, a non-positive std or a lower limit"):
+        dataclasses.replace(mlp, **{field: bad})
+    widened = dataclasses.replace(mlp, joint_upper=mlp.joint_upper + 0.5)
+    with pytest.raises(ValueError, match="joint limits differ"):
+        widened.check_robot(get_robot("h1"))
 
 
 @pytest.mark.parametrize("name", ["h1", "h1_2"])

@@ -112,7 +112,6 @@ def _retarget(args: argparse.Namespace) -> int:
         from .mlp import MLPRetargeter, load_default
 
         method = MLPRetargeter.load(args.weights) if args.weights else load_default(robot.name)
-        method.check_robot(robot)
     else:
         from .direct_copy import DirectCopy
 

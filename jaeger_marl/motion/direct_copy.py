@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..robots.robot import Robot
+from ..robots.robot import Robot, check_built_for
 from .keypoints import Keypoint
 from .poses import RobotPoses
 from .rotations import AXES, axis_rotation, matrix_to_euler, orthonormal_frame
@@ -93,6 +93,9 @@ class DirectCopy:
     def __init__(self, robot: Robot):
         self.robot = robot
         self.chains = joint_chains(robot)
+
+    def check_robot(self, robot: Robot) -> None:
+        check_built_for(robot, self.robot, "the direct copy")
 
     def joint_angles(self, targets: np.ndarray, keypoints: tuple[Keypoint, ...]) -> np.ndarray:
         frames = segment_frames(targets, keypoints)

@@ -108,5 +108,7 @@ def solve_ik(model: KeypointModel, targets: np.ndarray, keypoints: tuple[Keypoin
             q.copy_(torch.maximum(torch.minimum(q, model.upper), model.lower))
     with torch.no_grad():
         rot = rotation_6d_to_matrix(root_6d)
-    return RobotPoses(q.detach().double().numpy(), root_pos.detach().double().numpy(),
+    # clamped in float32 above; the robot's float64 limits are what a joint must respect
+    lo, hi = model.robot.joint_range[:, 0], model.robot.joint_range[:, 1]
+    return RobotPoses(np.clip(q.detach().double().numpy(), lo, hi), root_pos.detach().double().numpy(),
                       rot.double().numpy())

@@ -76,9 +76,12 @@ class MLPRetargeter:
         if not shapes_ok:
             raise ValueError(f"MLP weights do not fit {n_in} inputs / {n_out} outputs "
                              f"(layers {[w.shape for w in self.weights]})")
-        arrays = (*self.weights, self.in_mean, self.in_std, self.out_mean, self.out_std)
-        if not all(np.isfinite(a).all() for a in arrays) or (self.in_std <= 0).any():
-            raise ValueError("MLP weights or normalisation contain NaN/inf or non-positive std")
+        arrays = (*self.weights, self.in_mean, self.in_std, self.out_mean, self.out_std,
+                  self.joint_lower, self.joint_upper)
+        if (not all(np.isfinite(a).all() for a in arrays) or (self.in_std <= 0).any()
+                or (self.out_std <= 0).any() or (self.joint_lower > self.joint_upper).any()):
+            raise ValueError("MLP weights, normalisation or joint limits contain NaN/inf, a "
+                             "non-positive std or a lower limit above its upper one")
 
     @property
     def num_dof(self) -> int:
@@ -126,8 +129,13 @@ class MLPRetargeter:
         return RobotPoses(dof, targets[:, 0] + np.einsum("tij,tj->ti", heading, offset), rot)
 
     def check_robot(self, robot: Robot) -> None:
-        if tuple(robot.joint_names) != self.joint_names:
-            raise ValueError(f"MLP weights are for robot {self.robot!r}, not {robot.name!r}")
+        """The weights' robot, joints and limits are ``robot``'s (the limits clip every output)."""
+        if self.robot != robot.name or tuple(robot.joint_names) != self.joint_names:
+            raise ValueError(f"MLP weights are for robot {self.robot!r} ({self.num_dof} joints), "
+                             f"not {robot.name!r} ({robot.num_dof} joints)")
+        if not (np.allclose(self.joint_lower, robot.joint_range[:, 0], rtol=0, atol=1e-9)
+                and np.allclose(self.joint_upper, robot.joint_range[:, 1], rtol=0, atol=1e-9)):
+            raise ValueError(f"MLP weights' joint limits differ from robot {robot.name!r}'s")
 
     # ------------------------------------------------------------------------- files
     def save(self, path: str | Path) -> None:

@@ -16,7 +16,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from ..robots.robot import Robot
+from ..robots.robot import Robot, check_built_for
 from ..task.motion_library import Clip, MotionLibrary, piece_name
 from .filters import HumanCriteria, RobotCriteria, clean_human_motion, keep_segments, robot_frame_mask
 from .grounding import FootGeometry, ground_contact_fix, human_foot_clearance
@@ -30,6 +30,9 @@ from .scaling import fit_skeleton
 class Method(Protocol):
     def poses(self, targets: np.ndarray, keypoints: tuple[Keypoint, ...]) -> RobotPoses: ...
 
+    def check_robot(self, robot: Robot) -> None:
+        """Raise ValueError unless the method was built for ``robot``."""
+
 
 class IKMethod:
     """The IK teacher as a pipeline method (torch needed)."""
@@ -39,6 +42,9 @@ class IKMethod:
 
         self.config = IKConfig(smoothness=TEACHER_SMOOTHNESS) if config is None else config
         self.model = KeypointModel(robot, keypoints or robot_keypoints(robot))
+
+    def check_robot(self, robot: Robot) -> None:
+        check_built_for(robot, self.model.robot, "the IK teacher")
 
     def poses(self, targets: np.ndarray, keypoints: tuple[Keypoint, ...]) -> RobotPoses:
         from .ik import solve_ik
@@ -62,9 +68,11 @@ class Retargeter:
     ``human_criteria`` / ``robot_criteria`` set the curation (None turns that side off).
     """
 
-    def __init__(self, robot: Robot, method: Method, keypoints: tuple[Keypoint, ...] | None = None, *,
+    def __init__(self, robot: Robot, method: Method | None, keypoints: tuple[Keypoint, ...] | None = None, *,
                  proportions: bool = True, human_criteria: HumanCriteria | None = HumanCriteria(),
                  robot_criteria: RobotCriteria | None = RobotCriteria(), fps: float = TARGET_FPS):
+        if method is not None:  # None: stage 1 only (the skeleton fits and targets)
+            method.check_robot(robot)
         self.robot = robot
         self.method = method
         self.keypoints = tuple(keypoints or robot_keypoints(robot))

@@ -48,6 +48,7 @@ class SkeletonFit:
     ratios: np.ndarray  # (K,) length ratio of each keypoint's segment (pelvis: scale)
     matrix: np.ndarray  # (K, J) targets = matrix @ joints
     ankle_height: float  # robot ankle keypoints above the sole at the default pose, m
+    robot: str  # the robot the subject was sized to
 
     def targets(self, motion: HumanMotion) -> np.ndarray:
         """(T, K, 3) robot-sized keypoint targets, planted feet at the robot's ankle height."""
@@ -100,4 +101,4 @@ def fit_skeleton(robot: Robot, motion: HumanMotion, keypoints: tuple[Keypoint, .
     stand = robot_rest_keypoints(robot, keypoints, robot.default_pose)
     sole = FootGeometry(robot).lowest(np.zeros((1, 3)), UPRIGHT, robot.default_pose[None])[0]
     return SkeletonFit(tuple(keypoints), joints, scale, ratios, matrix,
-                       float(stand[ankles, 2].mean() - sole))
+                       float(stand[ankles, 2].mean() - sole), robot.name)

@@ -22,6 +22,9 @@ class StreamingRetargeter:
     """
 
     def __init__(self, mlp: MLPRetargeter, fit: SkeletonFit):
+        if fit.robot != mlp.robot:  # H1 and H1-2 share keypoint names: only this tells them apart
+            raise ValueError(f"the skeleton fit sizes the subject to {fit.robot!r}, the MLP weights "
+                             f"are for {mlp.robot!r}")
         names = tuple(k.name for k in fit.keypoints)
         if names != mlp.keypoint_names:
             raise ValueError(f"skeleton fit keypoints {list(names)} differ from the MLP's "
@@ -60,6 +63,9 @@ class StreamingRetargeter:
 
     def __call__(self, joints: np.ndarray) -> np.ndarray:
         kp, rot = self._kp, self._heading
+        if np.shape(joints) != (self._rel.shape[1], 3):
+            raise ValueError(f"joints: expected shape ({self._rel.shape[1]}, 3), the fit's joints "
+                             f"{list(self.joint_names)} in that order; got {np.shape(joints)}")
         np.matmul(self._rel, joints, out=kp)
         left, right = kp[self._left].tolist(), kp[self._right].tolist()
         dx, dy = left[0] - right[0], left[1] - right[1]

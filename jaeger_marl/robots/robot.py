@@ -102,3 +102,9 @@ def as_slice(indices: np.ndarray) -> slice | np.ndarray:
     if np.array_equal(indices, np.arange(start, start + indices.size)):
         return slice(start, start + indices.size)
     return indices
+
+
+def check_built_for(robot: Robot, built_for: Robot, what: str) -> None:
+    """Raise ValueError naming ``what`` unless it, built for ``built_for``, serves ``robot``."""
+    if built_for.name != robot.name:
+        raise ValueError(f"{what} was built for robot {built_for.name!r}, not {robot.name!r}")

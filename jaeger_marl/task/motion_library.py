@@ -178,9 +178,11 @@ class MotionLibrary:
 
     def check_robot(self, robot_name: str, joint_names: Sequence[str]) -> None:
         """Raise if this library was made for a different robot or joint order."""
+        if self.robot != robot_name:
+            raise ValueError(f"motion library is for robot {self.robot!r}, not {robot_name!r}")
         if tuple(joint_names) != self.joint_names:
-            raise ValueError(f"motion library is for robot {self.robot!r} with joints "
-                             f"{list(self.joint_names)[:3]}..., not {robot_name!r}")
+            raise ValueError(f"motion library for {robot_name!r} lists the joints "
+                             f"{list(self.joint_names)}, not the robot's {list(joint_names)}")
 
     def split(self, holdout_fraction: float, seed: int = 0) -> tuple["MotionLibrary", "MotionLibrary"]:
         """(train, evaluation) libraries with a seeded, disjoint split of the source motions: the
