@@ -132,6 +132,20 @@ def test_wrong_shape_named(tmp_path, h1_library, field, bad):
     assert "lib.npz" in str(info.value)
 
 
+@pytest.mark.parametrize("field,bad,match", [
+    ("clip_lengths", lambda a: a + 0.5, "whole numbers"),                   # truncated, it blamed dof_pos
+    ("dof_pos", lambda a: a.astype(complex), "real numbers"),               # the imaginary part dropped
+    ("fps", lambda a: np.array([str(v) for v in np.atleast_1d(a)]), "real numbers"),
+    ("robot", lambda a: np.array(["h1", "h1"]), "one name"),
+])
+def test_wrong_kind_of_value_named(tmp_path, h1_library, field, bad, match):
+    fields = raw_fields(h1_library)
+    fields[field] = bad(fields[field])
+    path = write(tmp_path / "lib.npz", **fields)
+    with pytest.raises(ValueError, match=f"lib.npz: {field} .*{match}"):
+        MotionLibrary.load(path)
+
+
 def test_nan_in_dof_pos_named(tmp_path, h1_library):
     fields = raw_fields(h1_library)
     fields["dof_pos"] = fields["dof_pos"].copy()

@@ -176,6 +176,15 @@ def test_bvh_errors_name_the_file(tmp_path):
     fraction.write_text(BVH.replace("Frames: 3", "Frames: 2.7"))
     with pytest.raises(ValueError, match=r"fraction\.bvh.*Frames must be a whole number"):
         load_bvh(fraction)
+    for name, text, match in (
+            ("inf.bvh", BVH.replace("Frame Time: 0.0333333", "Frame Time: inf"), "Frame Time must be a finite"),
+            ("tiny.bvh", BVH.replace("Frame Time: 0.0333333", "Frame Time: 1e-300"), "Frame Time must be"),
+            ("channels.bvh", BVH.replace("CHANNELS 3", "CHANNELS 3.5", 1), "CHANNELS must be a whole number")):
+        (tmp_path / name).write_text(text)
+        with pytest.raises(ValueError, match=rf"{name.replace('.', '[.]')}: .*{match}"):
+            load_bvh(tmp_path / name)
+    with pytest.raises(ValueError, match="scale must be a positive number"):
+        load_bvh(tmp_path / "inf.bvh", scale=float("inf"))
     binary = tmp_path / "binary.bvh"
     binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
     with pytest.raises(ValueError, match=r"binary\.bvh: not a BVH text file"):

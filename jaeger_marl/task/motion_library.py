@@ -153,7 +153,15 @@ class MotionLibrary:
         path = Path(path)
         with open_npz(path, "motion library", REQUIRED) as data:
             fields = {k: data[k] for k in REQUIRED}
-        lengths = fields["clip_lengths"].astype(np.int64).reshape(-1)
+        for key in ("clip_lengths", "fps", "dof_pos", "root_pos", "root_quat"):
+            if fields[key].dtype.kind not in "iuf":  # not complex, text or objects
+                raise ValueError(f"{path}: {key} must hold real numbers, got dtype {fields[key].dtype}")
+        if fields["robot"].ndim != 0 or fields["robot"].dtype.kind not in "US":
+            raise ValueError(f"{path}: robot must be one name, got {fields['robot']!r}")
+        lengths = fields["clip_lengths"].reshape(-1)
+        if not np.array_equal(lengths, np.round(lengths)):
+            raise ValueError(f"{path}: clip_lengths must be whole numbers of frames, got {lengths}")
+        lengths = lengths.astype(np.int64)
         names = [str(n) for n in fields["clip_names"].reshape(-1)]
         fps = fields["fps"].astype(np.float64).reshape(-1)
         if fps.size not in (1, lengths.size):

@@ -19,6 +19,7 @@ import numpy as np
 from ..human import HumanMotion, canonical_motion
 from ..rotations import axis_rotation
 
+MIN_FRAME_TIME = 1e-4  # s: capture above 10 kHz is not motion capture
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "cmu": 0.0254 / 0.45}
 
 # CMU (cgspeed) and LAFAN1 share these names. Spine joints are left out: the two datasets name
@@ -92,7 +93,10 @@ def _parse_hierarchy(tok: _Tokens) -> list[_Joint]:
             if stack[-1] >= 0:
                 joints[stack[-1]].offset = offset
         elif up == "CHANNELS":
-            n = int(tok.number("CHANNELS"))
+            n = tok.number("CHANNELS")
+            if not float(n).is_integer() or n < 0:
+                raise ValueError(f"{tok.path}: CHANNELS must be a whole number of channels, got {n}")
+            n = int(n)
             chans = [tok.next("channel name") for _ in range(n)]
             joint = joints[stack[-1]]
             joint.channels, joint.first_column = chans, columns
@@ -136,8 +140,11 @@ def read_bvh(path: str | Path) -> tuple[list[str], np.ndarray, float]:
     tok.expect("Frame")
     tok.expect("Time:")
     frame_time = tok.number("Frame Time")
-    if frames < 1 or not frame_time > 0:
-        raise ValueError(f"{path}: field Frames/Frame Time must be positive, got {frames}, {frame_time}")
+    if frames < 1:
+        raise ValueError(f"{path}: field Frames must be at least 1, got {frames}")
+    if not MIN_FRAME_TIME <= frame_time < float("inf"):  # 1e-300 s would be 1e300 fps
+        raise ValueError(f"{path}: field Frame Time must be a finite number of seconds >= "
+                         f"{MIN_FRAME_TIME:g}, got {frame_time}")
     ncol = sum(len(j.channels) for j in joints)
     values = tok.items[tok.pos:]
     if len(values) != frames * ncol:
@@ -196,7 +203,7 @@ def load_bvh(path: str | Path, mapping: Mapping[str, str] | None = None, *,
     """
     path = Path(path)
     factor = _scale_factor(scale)
-    if factor is None or not factor > 0:
+    if factor is None or not 0 < factor < float("inf"):
         raise ValueError(f"{path}: scale must be a positive number or one of {list(UNITS)}, got {scale!r}")
     if up_axis not in ("y", "z"):
         raise ValueError(f"{path}: up_axis must be 'y' or 'z', got {up_axis!r}")
