@@ -228,6 +228,9 @@ def check(cfg: TrainConfig) -> None:
                 raise ValueError(f"{section}.{name} must be >= 1, got {value}")
     if not cfg.ppo.lr > 0:
         raise ValueError(f"ppo.lr must be > 0, got {cfg.ppo.lr}")
+    if cfg.ppo.frames_per_batch % cfg.ppo.num_minibatches:  # torch.chunk would cut fewer, uneven ones
+        raise ValueError(f"ppo.frames_per_batch ({cfg.ppo.frames_per_batch}) must be a multiple of "
+                         f"ppo.num_minibatches ({cfg.ppo.num_minibatches})")
     if cfg.run.device.startswith("cuda"):
         import torch
 

@@ -347,6 +347,7 @@ def test_cli_reports_bad_config(capsys):
     ("run.num_worlds=0", "run.num_worlds must be >= 1"),
     ("run.total_frames=-5", "run.total_frames must be >= 1"),
     ("ppo.lr=-1", "ppo.lr must be > 0"),
+    ("ppo.num_minibatches=5", "must be a multiple of ppo.num_minibatches (5)"),
     ("task.bogus=1", "task: unknown task option(s) ['bogus']"),
     ("task.gait_period=0", "gait_period must be > 0"),
     ("task.motion_library='missing.npz'", "motion library not found"),
