@@ -3,14 +3,30 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import shlex
 import sys
 from pathlib import Path
 
+from jaeger_marl import MissingExtra
+
 from jaeger_marl.cli_args import output_file, positive_float, positive_int
 
 from .config import available_presets, available_recipes
+
+
+# What the learning commands import (the [train] extra); eval and play of an .onnx file too, as
+# they score it in the TorchRL env.
+TRAIN_MODULES = ("torch", "torchrl", "tensordict", "matplotlib", "imageio")
+
+
+def _require_train_extra(command: str) -> None:
+    """One line naming the extra, instead of an ImportError from deep inside the command."""
+    missing = [name for name in TRAIN_MODULES if importlib.util.find_spec(name) is None]
+    if missing:
+        raise MissingExtra(f"jaeger-marl {command} needs the [train] extra (missing {', '.join(missing)}): "
+                           f"pip install 'jaeger-marl[train]'")
 
 
 def load_actor_critic(checkpoint_path: str | Path):
@@ -109,6 +125,7 @@ TRAIN_DEFAULTS = {"robot": "h1", "mode": "root", "preset": "quick", "recipe": "j
 
 
 def _train(args: argparse.Namespace) -> int:
+    _require_train_extra(args.command)
     from jaeger_marl.atomic import atomic_write
 
     from .config import TrainConfig, load_config
@@ -148,6 +165,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _distill(args: argparse.Namespace) -> int:
+    _require_train_extra(args.command)
     from jaeger_marl.atomic import atomic_write
 
     from .distill import DistillRun
@@ -175,6 +193,7 @@ def _distill(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    _require_train_extra(args.command)
     from .evaluate import markdown_table
 
     cfg, actor = load_policy(args.checkpoint)
@@ -192,6 +211,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
+    _require_train_extra(args.command)
     from jaeger_marl.robots import get_robot
 
     from .export import CHECK_STEPS, export_onnx, require_exporter
@@ -220,6 +240,7 @@ FFMPEG_SUFFIXES = (".mp4", ".mkv", ".mov", ".avi", ".webm", ".mpeg", ".mpg", ".w
 
 
 def _play(args: argparse.Namespace) -> int:
+    _require_train_extra(args.command)
     import imageio.v2 as imageio
     import torch
     from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp

@@ -550,7 +550,9 @@ def test_cli_train_eval_play_export(tmp_path, capsys, monkeypatch):
     assert rows["onnx.json"] == pytest.approx(rows["ckpt.json"], rel=1e-4)
     from jaeger_marl.agents import export
 
-    monkeypatch.setattr(export.importlib.util, "find_spec", lambda name: None)  # as without [deploy]
+    real = export.importlib.util.find_spec  # as without [deploy]: no onnx packages
+    monkeypatch.setattr(export.importlib.util, "find_spec",
+                        lambda name, *a: None if name.startswith("onnx") else real(name, *a))
     assert main(["export", ckpt, "--out", str(tmp_path / "other.onnx")]) == 2
     assert "needs the [deploy] extra" in capsys.readouterr().err and not (tmp_path / "other.onnx").exists()
 

@@ -137,3 +137,17 @@ def test_ctrl_c_is_one_line_and_exit_status_130(monkeypatch, capsys):
     monkeypatch.setattr(cli, "_simulate", interrupted)
     assert main(["simulate"]) == 130
     assert capsys.readouterr().err == "jaeger-marl: interrupted\n"
+
+
+@pytest.mark.parametrize("command", [["train"], ["eval", "x.pt"], ["play", "x.pt"], ["export", "x.pt"],
+                                     ["distill", "--root", "a.pt", "--pose", "b.pt"]])
+def test_learning_commands_without_the_train_extra_say_so_in_one_line(monkeypatch, capsys, command):
+    import importlib.util
+
+    from jaeger_marl.agents import cli as learning_cli
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(learning_cli.importlib.util, "find_spec",
+                        lambda name, *a: None if name == "torchrl" else real(name, *a))
+    assert main(command) == 2
+    assert f"jaeger-marl {command[0]} needs the [train] extra (missing torchrl)" in capsys.readouterr().err

@@ -234,6 +234,36 @@ def test_from_mjcf_reads_torque_limits_of_position_servos_from_their_force_range
     np.testing.assert_allclose(robot.torque_limit, h1.torque_limit)
 
 
+def test_from_mjcf_takes_the_smallest_torque_limit_the_physics_applies(tmp_path):
+    """A motor's ctrlrange of 300 N m with a forcerange of 100: the servo may only push 100."""
+    h1 = get_robot("h1")
+    text = reference_path("h1").read_text().replace(
+        'name="left_knee" joint="left_knee" ctrlrange="-300 300"',
+        'name="left_knee" joint="left_knee" ctrlrange="-300 300" forcelimited="true" forcerange="-100 100"')
+    path = tmp_path / "h1_weak_knee.xml"
+    path.write_text(text)
+    robot = from_mjcf(path, upper=h1.upper, lower=h1.lower, feet=H1_FEET)
+    knee = robot.joint_names.index("left_knee")
+    assert robot.torque_limit[knee] == 100.0
+    assert robot.spec().compile().actuator_forcerange[knee, 1] == 100.0
+
+
+def test_from_mjcf_refuses_what_would_break_the_task(tmp_path):
+    h1 = get_robot("h1")
+    no_range = tmp_path / "no_range.xml"
+    no_range.write_text(reference_path("h1").read_text().replace(
+        '<joint name="left_knee" axis="0 1 0" range="-0.26 2.05"/>', '<joint name="left_knee" axis="0 1 0"/>'))
+    with pytest.raises(ValueError, match="joint 'left_knee' has no range"):  # empty action bounds
+        from_mjcf(no_range, upper=h1.upper, lower=h1.lower, feet=H1_FEET)
+    bent = {name: 0.0 for name in h1.joint_names} | {"left_knee": 3.0}
+    with pytest.raises(ValueError, match=r"joint 'left_knee' at 3 is outside its range \[-0.26, 2.05\]"):
+        from_mjcf(reference_path("h1"), upper=h1.upper, lower=h1.lower, feet=H1_FEET, default_pose=bent)
+    h1_2 = get_robot("h1_2")  # the reference file's feet collide through meshes only
+    with pytest.raises(ValueError, match="foot body 'left_ankle_roll_link' has no collision geom"):
+        from_mjcf(reference_path("h1_2"), upper=h1_2.upper, lower=h1_2.lower,
+                  feet=("left_ankle_roll_link", "right_ankle_roll_link"))
+
+
 def test_from_mjcf_robot_simulates():
     h1 = get_robot("h1")
     robot = from_mjcf(reference_path("h1"), upper=h1.upper, lower=h1.lower, feet=H1_FEET)

@@ -548,6 +548,30 @@ def test_rough_terrain(sims):
     assert np.isfinite(sim.qpos).all()
 
 
+def test_rough_terrain_is_flat_within_a_metre_of_the_spawn_and_rough_beyond(sims):
+    """Ground heights read by rays: 0 everywhere within 1 m (as documented), bumps beyond. The
+    vertices MuJoCo spreads edge to edge and interpolates between are placed where it puts them."""
+    sim = sims(n=1, terrain="rough")
+    model, data = sim.model, mujoco.MjData(sim.model)
+    data.qpos[2] = -10.0  # the robot out of the rays' way, below the ground
+    mujoco.mj_forward(model, data)
+    ground = model.geom("ground").id
+
+    def heights(radius: float) -> np.ndarray:
+        out = []
+        for angle in np.linspace(0.0, 2 * np.pi, 72, endpoint=False):
+            start = np.array([radius * np.cos(angle), radius * np.sin(angle), 1.0])
+            hit = np.zeros(1, np.int32)
+            distance = mujoco.mj_ray(model, data, start, np.array([0.0, 0.0, -1.0]), None, 1, -1, hit)
+            assert hit[0] == ground
+            out.append(1.0 - distance)
+        return np.array(out)
+
+    for radius in (0.0, 0.5, 0.9, 0.99):
+        np.testing.assert_allclose(heights(radius), 0.0, atol=1e-9)
+    assert heights(1.5).max() > 0.01
+
+
 def test_unknown_terrain_rejected():
     with pytest.raises(ValueError, match="terrain"):
         BatchSim(get_robot("h1"), 1, terrain="lava")

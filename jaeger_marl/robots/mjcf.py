@@ -50,9 +50,11 @@ def _free_body(spec: mujoco.MjSpec) -> mujoco.MjsBody:
 
 
 def _torque_limit(model: mujoco.MjModel, joint: int, path: Path) -> float:
-    """The joint's torque limit from the file: a motor's control range times its gear (a motor's
-    control is a torque), else an actuator's force range, else the joint's actuatorfrcrange. Only
-    actuators that drive this joint count; a position servo's control range is an angle."""
+    """The joint's torque limit from the file: the smallest of a motor's control range times its
+    gain and gear (a motor's control is a torque), an actuator's force range and the joint's
+    actuatorfrcrange, since the physics applies the smallest. Only actuators that drive this joint
+    count; a position servo's control range is an angle."""
+    limits = []
     for a in range(model.nu):
         if model.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT or model.actuator_trnid[a, 0] != joint:
             continue
@@ -60,13 +62,27 @@ def _torque_limit(model: mujoco.MjModel, joint: int, path: Path) -> float:
         is_motor = (model.actuator_gaintype[a] == mujoco.mjtGain.mjGAIN_FIXED
                     and model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_NONE)
         if is_motor and model.actuator_ctrllimited[a]:
-            return float(np.max(np.abs(model.actuator_ctrlrange[a])) * model.actuator_gainprm[a, 0] * gear)
+            limits.append(np.max(np.abs(model.actuator_ctrlrange[a])) * model.actuator_gainprm[a, 0] * gear)
         if model.actuator_forcelimited[a]:
-            return float(np.max(np.abs(model.actuator_forcerange[a])))
+            limits.append(np.max(np.abs(model.actuator_forcerange[a])))
     if model.jnt_actfrclimited[joint]:
-        return float(np.max(np.abs(model.jnt_actfrcrange[joint])))
-    raise ValueError(f"{path}: joint {model.joint(joint).name!r} has no torque limit (a motor's ctrlrange, "
-                     f"an actuator's forcerange, or the joint's actuatorfrcrange)")
+        limits.append(np.max(np.abs(model.jnt_actfrcrange[joint])))
+    if not limits:
+        raise ValueError(f"{path}: joint {model.joint(joint).name!r} has no torque limit (a motor's ctrlrange, "
+                         f"an actuator's forcerange, or the joint's actuatorfrcrange)")
+    return float(min(limits))
+
+
+def _check_joint_ranges(model: mujoco.MjModel, joints: Sequence, defaults: np.ndarray, path: Path) -> None:
+    """Every hinge needs a range (the action bounds and limit penalties are built from it) that
+    holds its default pose."""
+    for joint, q0 in zip(joints, defaults):
+        if not model.jnt_limited[joint.id]:
+            raise ValueError(f"{path}: joint {joint.name!r} has no range; give it range=\"lo hi\"")
+        lo, hi = model.jnt_range[joint.id]
+        if not lo <= q0 <= hi:
+            raise ValueError(f"default_pose: joint {joint.name!r} at {q0:g} is outside its range "
+                             f"[{lo:g}, {hi:g}]")
 
 
 @dataclass(frozen=True)
@@ -126,7 +142,7 @@ def from_mjcf(
     """A :class:`Robot` from a user's MJCF plus the upper/lower joint-group mapping.
 
     Gains, defaults and limits may be a single value or a per-joint mapping. Torque limits are
-    taken from the file's motor ``ctrlrange`` (gear 1) or the joint's ``actuatorfrcrange``.
+    taken from the file (:func:`_torque_limit`); every hinge needs a range holding its default.
     """
     path = Path(path)
     probe = load_mjcf_without_meshes(path)
@@ -138,6 +154,9 @@ def from_mjcf(
     for foot in feet:
         if foot not in [model.body(i).name for i in range(model.nbody)]:
             raise ValueError(f"{path}: foot body {foot!r} not found")
+        if model.body_geomnum[model.body(foot).id] == 0:  # it would sink through the ground
+            raise ValueError(f"{path}: foot body {foot!r} has no collision geom once mesh geoms are "
+                             f"removed (meshes are not loaded); give it a box, capsule or sphere geom")
 
     def per_joint(value, what) -> np.ndarray:
         if isinstance(value, Mapping):
@@ -150,6 +169,7 @@ def from_mjcf(
     torque = np.array([_torque_limit(model, model.joint(jname).id, path) for jname in joint_names])
     kp_arr, kd_arr = per_joint(kp, "kp"), per_joint(kd, "kd")
     defaults = per_joint(default_pose or {n: 0.0 for n in joint_names}, "default_pose")
+    _check_joint_ranges(model, hinge, defaults, path)
     height = float(model.body(base.name).pos[2]) if base_height is None else float(base_height)
     base_name = base.name
 

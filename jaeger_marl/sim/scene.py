@@ -12,17 +12,19 @@ TERRAINS = ("flat", "rough")
 GROUND = "ground"
 
 
-def rough_heights(nrow: int, ncol: int, amplitude: float, cell: float, rng: np.random.Generator,
-                  flat_radius: float = 1.0) -> np.ndarray:
-    """Smoothed uniform noise in [0, 1] (scaled by the hfield's z size), flat around the spawn."""
-    noise = rng.uniform(0.0, 1.0, size=(nrow, ncol))
+def rough_heights(n: int, half_extent: float, rng: np.random.Generator, flat_radius: float = 1.0) -> np.ndarray:
+    """(n, n) smoothed uniform noise in [0, 1] (scaled by the hfield's z size) for a square
+    heightfield of ``half_extent``, flat within ``flat_radius`` of the spawn (the origin)."""
+    noise = rng.uniform(0.0, 1.0, size=(n, n))
     kernel = np.ones(3) / 3.0  # 3x3 box blur: bumps of ~3 cells instead of single-cell spikes
     noise = np.apply_along_axis(np.convolve, 0, noise, kernel, mode="same")
     noise = np.apply_along_axis(np.convolve, 1, noise, kernel, mode="same")
     noise = (noise - noise.min()) / max(np.ptp(noise), 1e-9)
-    y, x = np.meshgrid((np.arange(nrow) - nrow / 2) * cell, (np.arange(ncol) - ncol / 2) * cell,
-                       indexing="ij")
-    noise[np.hypot(x, y) < flat_radius] = 0.0
+    # MuJoCo spreads the n vertices over the whole extent, edge to edge (rows along y)...
+    coords = np.linspace(-half_extent, half_extent, n)
+    y, x = np.meshgrid(coords, coords, indexing="ij")
+    # ...and interpolates between them: the ring one cell beyond the radius stays flat too.
+    noise[np.hypot(x, y) < flat_radius + np.sqrt(2) * (coords[1] - coords[0])] = 0.0
     return noise
 
 
@@ -45,7 +47,7 @@ def build_scene(robot: Robot, terrain: str = "flat", *, seed: int = 0,
     else:
         cell = 0.1
         n = int(2 * half_extent / cell)
-        heights = rough_heights(n, n, rough_amplitude, cell, np.random.default_rng(seed))
+        heights = rough_heights(n, half_extent, np.random.default_rng(seed))
         spec.add_hfield(name="terrain", nrow=n, ncol=n, size=[half_extent, half_extent,
                                                                rough_amplitude, 0.1],
                         userdata=heights.ravel().tolist())
