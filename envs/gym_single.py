@@ -3,6 +3,10 @@
 For single-agent baselines (rsl_rl PPO, a whole-body transformer). The action is in the robot's
 joint order; the observation is the ``lower`` agent's history window (the longest one), and
 ``info["state"]`` carries the critic state for asymmetric actor-critic.
+
+Importing this module registers the view with Gymnasium as ``jaeger_marl/HumanoidWbc-v0``, so
+``gymnasium.make("jaeger_marl.envs.gym_single:jaeger_marl/HumanoidWbc-v0", robot="h1_2")`` works
+with no import of ours. No TimeLimit wrapper: the task truncates its own episodes.
 """
 
 from __future__ import annotations
@@ -14,6 +18,8 @@ import numpy as np
 
 from jaeger_marl.held import kernel_input
 from jaeger_marl.task import TaskConfig, WbcTask
+
+GYMNASIUM_ID = "jaeger_marl/HumanoidWbc-v0"
 
 
 class HumanoidWbcGymEnv(gymnasium.Env):
@@ -73,3 +79,6 @@ class HumanoidWbcGymEnv(gymnasium.Env):
             self._renderer.close()
             self._renderer = None
         self.task.close()
+
+
+gymnasium.register(id=GYMNASIUM_ID, entry_point=f"{__name__}:HumanoidWbcGymEnv")

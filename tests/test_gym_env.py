@@ -114,3 +114,19 @@ def test_render_rgb_array(make):
 def test_bad_render_mode_rejected():
     with pytest.raises(ValueError, match="render_mode"):
         HumanoidWbcGymEnv("h1", render_mode="human")
+
+
+def test_gymnasium_make_finds_the_registered_view():
+    """``gymnasium.make`` with the module prefix imports ``jaeger_marl.envs.gym_single``, which registers the view;
+    keyword arguments reach it, and no TimeLimit is added (the task truncates its episodes)."""
+    env = gymnasium.make("jaeger_marl.envs.gym_single:jaeger_marl/HumanoidWbc-v0", robot="h1_2", mode="pose",
+                         episode_length_s=0.1)
+    try:
+        assert isinstance(env.unwrapped, HumanoidWbcGymEnv) and env.spec.max_episode_steps is None
+        obs, _ = env.reset(seed=0)
+        assert obs.shape == (15 * 95,)
+        zero = np.zeros(env.action_space.shape, np.float32)
+        truncated = [env.step(zero)[3] for _ in range(5)]
+        assert truncated == [False] * 4 + [True]
+    finally:
+        env.close()
