@@ -3,7 +3,9 @@
 Takes a root-mode and a pose-mode teacher (by default the ``jaeger`` seed-0 runs of the tracking
 grid, ``benchmarks/tracking.py``), runs ``jaeger-marl distill``, and writes
 ``benchmarks/results/distillation.md`` with the student's and the teachers' metrics in both
-modes (the same 32 robots x 10 s held-out evaluation as the tracking tables) and the command.
+modes and the command. The evaluation is ``jaeger-marl distill``'s own: 32 robots x 10 s on the
+held-out clips, seed 12345 for teachers and student alike. The tracking tables evaluate each
+run with its own seed + 1000, so compare the teachers here with the student, not with those.
 
     python benchmarks/distillation.py [--root CKPT --pose CKPT] [--frames 100000]
 """

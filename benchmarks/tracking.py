@@ -22,6 +22,7 @@ import argparse
 import datetime
 import json
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -70,16 +71,22 @@ def run_cell(robot: str, mode: str, recipe: str, seed: int, budget: str, runs_di
     resumed = (run_dir / "checkpoints" / "last.pt").exists() and not (run_dir / "eval.json").exists()
     if resumed:  # a killed cell goes on from its checkpoint; its record keeps the command it began with
         command = ["jaeger-marl", "train", "--resume", str(run_dir)]
-    if not (run_dir / "eval.json").exists():
+    reused = (run_dir / "eval.json").exists()
+    if not reused:
         print(f"\n=== {cell_key(robot, mode, recipe, seed, budget)}: {' '.join(command)}", flush=True)
         # The CLI of this interpreter's install, whether or not its scripts are on PATH.
         subprocess.run([sys.executable, "-m", "jaeger_marl.cli", *command[1:]], check=True)
     rows = json.loads((run_dir / "eval.json").read_text())
     began_with = (run_dir / "command.txt").read_text().splitlines()[0]
+    if reused and began_with != shlex.join(command):  # its record would describe another run
+        raise SystemExit(f"{run_dir} holds a finished run made by `{began_with}`, not `{shlex.join(command)}`; "
+                         "move it away or pass another --runs-dir")
     return {"robot": robot, "mode": mode, "recipe": recipe, "seed": seed, "budget": budget,
             "frames": frames, "preset": preset, "metrics": rows["trained"],
             "zero_action": rows["zero-action"], "date": str(datetime.date.today()),
-            "git": git_revision(), "machine": machine(), "episodes": episodes, "seconds": seconds,
+            # a run finished by an earlier invocation was made by a checkout this one cannot name
+            "git": "earlier (reused run)" if reused else git_revision(), "machine": machine(),
+            "episodes": episodes, "seconds": seconds,
             "command": began_with, "resumed": resumed}
 
 

@@ -1,8 +1,8 @@
 """Training throughput and policy latency, measured against their baselines in one run.
 
 1. End-to-end MAPPO training frames/s (collection + GAE + PPO update, the real trainer) as a ratio
-   to the env-only rate at the same N (the same TorchRL env stepped with random actions, no
-   policy). Target (issue 5): >= 0.4 with the ``cpu`` preset.
+   to the env-only rate at the same N (the same TorchRL env stepped as the trainer collects, with
+   random actions drawn beforehand, no policy). Target (issue 5): >= 0.4 with the ``cpu`` preset.
 2. Inference latency of the dual policy for one 50 Hz step (upper MLP + one GTrXL token against
    cached memory), batch 1, one CPU thread, through :class:`DeployedPolicy` (plain torch, what a
    robot loop runs). Target: <= 1 ms.
@@ -49,11 +49,18 @@ def stepping_rate(env, act, steps: int, warmup: int) -> float:
         return steps * env.batch_size[0] / (time.perf_counter() - start)
 
 
-def env_only_rate(cfg, steps: int) -> float:
-    """Frames/s of the batched env alone, random actions drawn from its spec."""
+def env_only_rate(cfg, steps: int, bank_size: int = 16) -> float:
+    """Frames/s of the batched env alone, stepped as the trainer collects: torch on
+    ``run.torch_threads`` (torch's spinning workers on more would slow the physics, which the
+    trainer avoids), random actions drawn from the spec beforehand (drawing them is not env work)."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(cfg.run.torch_threads)
     env = make_env(cfg)
-    rate = stepping_rate(env, env.rand_action, steps, warmup=5)
+    bank = [env.full_action_spec.rand() for _ in range(bank_size)]
+    count = iter(range(10**12))
+    rate = stepping_rate(env, lambda td: td.update(bank[next(count) % bank_size]), steps, warmup=5)
     env.close()
+    torch.set_num_threads(previous)
     return rate
 
 
