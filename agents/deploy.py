@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from .networks import LowerActor, MLPActor
+from .onnx_policy import checked_window
 
 
 class PolicyStep(nn.Module):
@@ -53,6 +54,10 @@ class DeployedPolicy:
     def __init__(self, step: PolicyStep, default_pose: np.ndarray, action_scale: float):
         self.step = step.eval()
         self.default_pose, self.action_scale = default_pose, action_scale
+        # the widths its networks read: the upper MLP's input; the lower window is any number of
+        # per-step observations, of which the transformer reads the newest
+        self._upper_width = None if step.upper is None else step.upper.head.mean[0].in_features
+        self._step_obs = step.transformer.step_obs_dim
         self.reset()
 
     def reset(self) -> None:
@@ -63,8 +68,12 @@ class DeployedPolicy:
     @torch.inference_mode()
     def act(self, upper_obs: np.ndarray, lower_obs: np.ndarray) -> np.ndarray:
         """Actions in [-1, 1] (robot joint order) from the two agents' observation windows."""
-        actions, self._memory, self._valid = self.step(torch.from_numpy(upper_obs)[None],
-                                                       torch.from_numpy(lower_obs)[None],
+        upper = checked_window("upper_obs", upper_obs, (self._upper_width,))
+        lower = checked_window("lower_obs", lower_obs, (None,))
+        if lower.size % self._step_obs:
+            raise ValueError(f"lower_obs: {lower.size} values are not whole steps of {self._step_obs}")
+        actions, self._memory, self._valid = self.step(torch.from_numpy(upper)[None],
+                                                       torch.from_numpy(lower)[None],
                                                        self._memory, self._valid)
         return actions[0].numpy()
 

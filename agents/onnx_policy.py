@@ -72,26 +72,40 @@ class OnnxPolicy:
         """A batch of B robots, the memory explicit: windows [B, U] and [B, L], memory
         [B, M, blocks, D] and its validity [B, M] (zeros and False at an episode start) ->
         (actions [B, ndof], memory', validity'). Keeps nothing."""
+        if np.ndim(upper_obs) != 2:
+            raise ValueError(f"upper_obs: run takes a batch [B, {self._widths['upper_obs']}], "
+                             f"got shape {np.shape(upper_obs)}; act takes one robot's window")
         batch = np.shape(upper_obs)[:1]
         feeds = {name: self._window(name, value, batch)
                  for name, value in (("upper_obs", upper_obs), ("lower_obs", lower_obs))}
         shape = (*batch, *self.metadata["memory_shape"])
-        feeds["memory"] = np.asarray(memory, dtype=np.float32)
-        feeds["memory_valid"] = np.asarray(memory_valid, dtype=bool)
-        for name, expected in (("memory", shape), ("memory_valid", shape[:2])):
-            if feeds[name].shape != expected:
-                raise ValueError(f"{name}: expected shape {expected}, got {feeds[name].shape}")
+        feeds["memory"] = checked_window("memory", memory, shape)
+        valid = np.asarray(memory_valid)
+        if valid.shape != shape[:2]:
+            raise ValueError(f"memory_valid: expected shape {shape[:2]}, got {valid.shape}")
+        if not np.isin(valid, (0, 1)).all():
+            raise ValueError("memory_valid: expected booleans (or 0 and 1)")
+        feeds["memory_valid"] = valid.astype(bool)
         return tuple(self._session.run(OUTPUTS, feeds))
 
     def _window(self, name: str, value, batch: tuple[int, ...]) -> np.ndarray:
-        """``value`` as float32 of shape ``batch + (width,)``, finite, or a ValueError naming it."""
-        array = np.asarray(value, dtype=np.float32)
-        if array.shape != (*batch, self._widths[name]):
-            raise ValueError(f"{name}: expected shape {(*batch, self._widths[name])}, got {array.shape}")
-        if not np.isfinite(array).all():
-            raise ValueError(f"{name}: contains NaN or inf")
-        return array
+        return checked_window(name, value, (*batch, self._widths[name]))
 
     def targets(self, upper_obs: np.ndarray, lower_obs: np.ndarray) -> np.ndarray:
         """PD position targets (rad): default pose + action_scale * action."""
         return self.default_pose + self.action_scale * self.act(upper_obs, lower_obs)
+
+
+def checked_window(name: str, value, shape: tuple) -> np.ndarray:
+    """``value`` (an observation window or a memory) as float32 of ``shape`` (``None`` entries:
+    any size), finite, or a ValueError naming it: one NaN would otherwise enter the transformer's
+    memory and the next 15 steps' actions."""
+    try:
+        array = np.asarray(value, dtype=np.float32)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: not an array of numbers") from None
+    if array.ndim != len(shape) or any(want is not None and got != want for got, want in zip(array.shape, shape)):
+        raise ValueError(f"{name}: expected shape {shape}, got {array.shape}")
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name}: contains NaN or inf")
+    return array

@@ -81,6 +81,26 @@ def test_onnxruntime_acts_as_the_deployed_policy_across_episode_resets(dual):
     assert resets >= 2 and worst < 1e-4 and moved > 0.05
 
 
+def test_the_torch_deployed_policy_refuses_what_onnx_refuses_and_keeps_its_memory_clean(dual):
+    """A NaN from one bad sensor sample would enter the transformer's memory and the next 15
+    steps' targets; a refused step changes nothing. Other layouts are converted as OnnxPolicy's."""
+    env, policy, widths, _, _ = dual
+    robot = env.base_env.task.robot
+    deployed = DeployedPolicy(policy.policy_step(), robot.default_pose, robot.action_scale)
+    upper, lower = np.zeros(widths["upper"], np.float32), np.zeros(widths["lower"], np.float32)
+    first = deployed.act(upper, lower).copy()
+    deployed.reset()
+    bad = lower.copy()
+    bad[-1] = np.nan
+    with pytest.raises(ValueError, match="lower_obs: contains NaN"):
+        deployed.act(upper, bad)
+    with pytest.raises(ValueError, match=r"upper_obs: expected shape \(%d,\)" % widths["upper"]):
+        deployed.act(upper[:-1], lower)
+    with pytest.raises(ValueError, match="lower_obs: .* not whole steps"):
+        deployed.act(upper, lower[:-1])
+    np.testing.assert_array_equal(deployed.act(upper.astype(np.float64).tolist(), lower.astype(np.float64)), first)
+
+
 def test_the_single_transformer_architecture_exports_too(tmp_path):
     _, env, policy, widths = trained_like("jaeger-single")
     _, onnx_policy = exported(policy, env, widths, tmp_path / "single.onnx")
@@ -158,6 +178,13 @@ def test_bad_input_and_foreign_files_are_named(dual, tmp_path):
         onnx_policy.act(upper[:-1], lower)
     with pytest.raises(ValueError, match="lower_obs: contains NaN"):
         onnx_policy.act(upper, np.full_like(lower, np.nan))
+    memory, valid = np.zeros((1, *onnx_policy.metadata["memory_shape"])), np.zeros((1, 15), bool)
+    with pytest.raises(ValueError, match="run takes a batch"):
+        onnx_policy.run(upper, lower, memory, valid)
+    with pytest.raises(ValueError, match="memory: contains NaN"):
+        onnx_policy.run(upper[None], lower[None], np.full_like(memory, np.nan), valid)
+    with pytest.raises(ValueError, match="memory_valid: expected booleans"):
+        onnx_policy.run(upper[None], lower[None], memory, np.full((1, 15), 0.5))
     with pytest.raises(FileNotFoundError, match="missing.onnx"):
         OnnxPolicy(tmp_path / "missing.onnx")
     (tmp_path / "junk.onnx").write_bytes(b"not a model")
