@@ -10,7 +10,6 @@ import sys
 from pathlib import Path
 
 from jaeger_marl import MissingExtra
-
 from jaeger_marl.cli_args import output_file, positive_float, positive_int
 
 from .config import available_presets, available_recipes

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import itertools
 import os
 import platform
 import shutil
@@ -28,6 +29,7 @@ import torch
 
 from jaeger_marl.agents.config import load_config
 from jaeger_marl.agents.policy import build_policy
+from jaeger_marl.agents.threads import torch_threads
 from jaeger_marl.agents.trainer import MappoRun, make_env
 from jaeger_marl.atomic import atomic_write
 from deploy import policy_runtimes, seconds_per_step
@@ -53,26 +55,22 @@ def env_only_rate(cfg, steps: int, bank_size: int = 16) -> float:
     """Frames/s of the batched env alone, stepped as the trainer collects: torch on
     ``run.torch_threads`` (torch's spinning workers on more would slow the physics, which the
     trainer avoids), random actions drawn from the spec beforehand (drawing them is not env work)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(cfg.run.torch_threads)
-    env = make_env(cfg)
-    bank = [env.full_action_spec.rand() for _ in range(bank_size)]
-    count = iter(range(10**12))
-    rate = stepping_rate(env, lambda td: td.update(bank[next(count) % bank_size]), steps, warmup=5)
-    env.close()
-    torch.set_num_threads(previous)
+    with torch_threads(cfg.run.torch_threads):
+        env = make_env(cfg)
+        bank = [env.full_action_spec.rand() for _ in range(bank_size)]
+        count = itertools.count()
+        rate = stepping_rate(env, lambda td: td.update(bank[next(count) % bank_size]), steps, warmup=5)
+        env.close()
     return rate
 
 
-def collection_rate(cfg, torch_threads: int, steps: int = 100) -> float:
-    """Frames/s of policy + env (no update) with torch on ``torch_threads`` threads: shows why the
+def collection_rate(cfg, threads: int, steps: int = 100) -> float:
+    """Frames/s of policy + env (no update) with torch on ``threads`` threads: shows why the
     trainer keeps torch on one thread next to MuJoCo's pool."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(torch_threads)
-    env = make_env(cfg)
-    rate = stepping_rate(env, build_policy(env, cfg.model).acting, steps, warmup=10)
-    env.close()
-    torch.set_num_threads(previous)
+    with torch_threads(threads):
+        env = make_env(cfg)
+        rate = stepping_rate(env, build_policy(env, cfg.model).acting, steps, warmup=10)
+        env.close()
     return rate
 
 
@@ -95,13 +93,10 @@ def training_rate(cfg, batches: int, tmp: Path) -> float:
 def inference_latency(cfg, repeats: int = 2000) -> float:
     """Seconds per policy step for one robot (batch 1) on one thread, deterministic actions,
     through DeployedPolicy (torch; ``benchmarks/deploy.py`` sets it beside onnxruntime)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    runtimes, upper, lower, _ = policy_runtimes(cfg)
-    seconds_per_step(runtimes["torch"], upper, lower, 100)
-    latency = seconds_per_step(runtimes["torch"], upper, lower, repeats)
-    torch.set_num_threads(previous)
-    return latency
+    with torch_threads(1):
+        runtimes, upper, lower, _ = policy_runtimes(cfg)
+        seconds_per_step(runtimes["torch"], upper, lower, 100)
+        return seconds_per_step(runtimes["torch"], upper, lower, repeats)
 
 
 def main() -> int:
