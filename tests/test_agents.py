@@ -535,7 +535,9 @@ def test_cli_train_eval_play_export(tmp_path, capsys, monkeypatch):
         main(["export", ckpt, "--out", str(tmp_path / "policy.txt")])  # eval reads only .onnx
     with pytest.raises(SystemExit):
         main(["play", ckpt, "--width", "0"])
-    assert "--width: expected a number >= 1" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"--json: {tmp_path} is a folder" in err and "policy.txt: expected a .onnx file" in err
+    assert "--width: expected a number >= 1" in err
     onnx_path = tmp_path / "deploy" / "policy.onnx"
     assert main(["export", ckpt, "--out", str(onnx_path)]) == 0
     assert "onnxruntime's actions match torch's" in capsys.readouterr().out
