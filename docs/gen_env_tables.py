@@ -220,8 +220,8 @@ def state_terms(task: WbcTask) -> list[dict]:
         dict(width=3, what="base CoM offset x, y, z (m)", value=lambda: sim.base_com_offset),
         dict(width=d, what="kp factor per joint", value=lambda: sim.kp_scale),
         dict(width=d, what="kd factor per joint", value=lambda: sim.kd_scale),
-        dict(width=6, what="foot contact force left xyz, right xyz (world frame) / robot weight",
-             value=lambda: sim.foot_force.reshape(-1, 6) / task.weight),
+        dict(width=6, what="foot contact force left xyz, right xyz (world frame) / this world's robot weight",
+             value=lambda: sim.foot_force.reshape(-1, 6) / sim.weight[:, None]),
         dict(width=1, what="control delay of this world (s)",
              value=lambda: sim.delay_substeps[:, None] * sim.dt),
     ]
@@ -286,7 +286,7 @@ EXPRESSIONS = {
     "torque": ("Σ_j τ_j²", "paper ‖τ‖; legged_gym's squared form"),
     "feet_air_time": ("Σ_{feet} (t_air − 0.25) · first_contact, × 1(‖v_cmd,xy‖ > 0.1)",
                       "legged_gym's form (paper cites it); only in root mode"),
-    "feet_contact_force": ("Σ_{feet} (max(‖F‖ − 1.5 · m g, 0) / m g)²",
+    "feet_contact_force": ("Σ_{feet} max(‖F‖ / m g − 1.5, 0)²",
                            "paper ‖F_feet‖² would punish standing; legged_gym's threshold form, "
                            "squared, in body weights (max_contact_force = 1.5)"),
     "stumble": ("1(any foot ‖F_xy‖ > 5 |F_z|)", ""),

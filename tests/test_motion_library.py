@@ -3,6 +3,7 @@ using a saved library from the env."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import numpy as np
@@ -33,6 +34,19 @@ def write(path, **fields) -> str:
     with open(path, "wb") as f:
         np.savez(f, **fields)
     return str(path)
+
+
+def test_yaw_rate_is_the_turn_about_the_roots_own_z_axis(h1_library):
+    """A root pitched by 0.3 rad, turning at 0.5 rad/s about the vertical: its gyro reads
+    0.5 cos(0.3) about its own z axis, and that is the yaw-rate command the reward compares with it."""
+    clip = h1_library.clips[0]
+    yaw, pitch = 0.5 * np.arange(len(clip.dof_pos)) / clip.fps, 0.3
+    cz, sz, cy, sy = np.cos(yaw / 2), np.sin(yaw / 2), np.cos(pitch / 2), np.sin(pitch / 2)
+    turning = np.stack([cz * cy, -sz * sy, cz * sy, sz * cy], axis=1)  # Rz(yaw) Ry(pitch)
+    lib = MotionLibrary("h1", h1_library.joint_names, [dataclasses.replace(clip, root_quat=turning)])
+    np.testing.assert_allclose(lib.root_ang_vel[1:-1], np.tile([0.0, 0.0, 0.5], (len(yaw) - 2, 1)), atol=1e-4)
+    np.testing.assert_allclose(lib.yaw_rate[1:-1], 0.5 * np.cos(pitch), atol=1e-4)
+    np.testing.assert_allclose(lib.pitch, pitch, atol=1e-9)
 
 
 # ------------------------------------------------------------------------------ save and load

@@ -147,6 +147,7 @@ def test_default_randomization_draws_in_range(sims):
         assert ((0.7 <= scale) & (scale <= 1.3)).all()
         np.testing.assert_allclose(model.body_mass[1:], nominal.body_mass[1:] * scale)
         np.testing.assert_allclose(model.body_inertia[1:], nominal.body_inertia[1:] * scale[:, None])
+        np.testing.assert_allclose(sim.weight[w], 9.81 * mujoco.mj_getTotalmass(model))
         kp, kd = sim.kp_scale[w], sim.kd_scale[w]
         assert ((0.75 <= kp) & (kp <= 1.25)).all() and ((0.75 <= kd) & (kd <= 1.25)).all()
         np.testing.assert_allclose(model.actuator_gainprm[:, 0], sim.robot.kp * kp)
@@ -670,8 +671,12 @@ def test_state_dict_continues_exactly_and_loads_earlier_versions(sims):
         for key in a:
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     # a checkpoint written before the step's kernels also held these derived arrays
+    # and it had no weight per world (derived from the masses)
     earlier = {**saved, "_rows": np.zeros((3, sim.nsub), dtype=np.int64), "_imu_pos": np.zeros(3)}
+    del earlier["weight"]
+    sim.weight[:] = 0.0
     sim.load_state_dict(earlier)
+    np.testing.assert_array_equal(sim.weight, saved["weight"])
     np.testing.assert_array_equal(rollout(sim, 6, seed=9)[-1]["qpos"], first[-1]["qpos"])
     with pytest.raises(ValueError, match="snapshot field '_unknown'"):
         sim.load_state_dict({**saved, "_unknown": np.zeros(2)})

@@ -6,10 +6,12 @@ from __future__ import annotations
 import copy
 import dataclasses
 
+import mujoco
 import numpy as np
 import pytest
 
 from jaeger_marl.robots import get_robot
+from jaeger_marl.sim import Randomization
 from jaeger_marl.task import MotionLibrary, TaskConfig, WbcTask, kernels, procedural_library
 from jaeger_marl.task.rewards import REWARD_TERMS
 
@@ -288,6 +290,23 @@ def test_critic_state(tasks, mode):
     assert not np.array_equal(task.state[0, d:], task.state[1, d:])
 
 
+def test_foot_forces_are_read_in_each_worlds_own_weight(tasks):
+    """Worlds with drawn link masses, standing still, carry about one of their own body weights on
+    their feet in the critic's state (its foot forces sit just before the control delay). In the
+    nominal robot's weight, these worlds would read 0.9 to 1.1."""
+    masses = dataclasses.replace(Randomization.off(), link_mass_scale=(0.7, 1.3))
+    task = tasks(n=4, randomization=masses, seed=3)
+    weights = task.sim.weight / (9.81 * mujoco.mj_getTotalmass(task.sim.model))
+    assert weights.max() - weights.min() > 0.1  # the draws differ enough to tell the two readings apart
+    load = []
+    for _ in range(40):  # 0.8 s: the zero-action robot only tips over after ~1.2 s
+        task.step(np.zeros_like(task.actions))
+        load.append(task.state[:, -7:-1][:, [2, 5]].sum(axis=1))
+    mean_load = np.mean(load[5:], axis=0)  # over the servos' settling sway
+    np.testing.assert_allclose(mean_load, 1.0, rtol=0.05)
+    assert mean_load.max() / mean_load.min() < 1.01
+
+
 # ------------------------------------------------------------------------------------- rewards
 @pytest.mark.parametrize("mode", ["root", "pose"])
 def test_reward_is_the_sum_of_its_terms(tasks, mode):
@@ -313,7 +332,7 @@ def documented_terms(task: WbcTask) -> dict[str, np.ndarray]:
     tracking = lambda idx: np.exp(-4 * np.abs(task.ref_dof[:, idx] - q[:, idx]).mean(axis=1))
     rate = lambda idx: np.square(task.actions[:, idx] - task.prev_actions[:, idx]).sum(axis=1)
     moving = np.linalg.norm(task.command[:, :2], axis=1) > 0.1
-    excess = np.maximum(np.linalg.norm(f, axis=2) - cfg.max_contact_force * task.weight, 0.0)
+    excess = np.maximum(np.linalg.norm(f, axis=2) / sim.weight[:, None] - cfg.max_contact_force, 0.0)
     return {
         "upper_dof_pos": tracking(up), "lower_dof_pos": tracking(lo),
         "feet_height": np.exp(-10 * np.abs(task.ref_feet_height - sim.foot_pos[:, :, 2])).mean(axis=1),
@@ -331,7 +350,7 @@ def documented_terms(task: WbcTask) -> dict[str, np.ndarray]:
         "torque": np.square(sim.torque).sum(axis=1),
         "feet_air_time": moving * ((task.air_time_at_touchdown - cfg.air_time_target)
                                    * task.first_contact).sum(axis=1),
-        "feet_contact_force": np.square(excess / task.weight).sum(axis=1),
+        "feet_contact_force": np.square(excess).sum(axis=1),
         "stumble": (np.linalg.norm(f[:, :, :2], axis=2) > 5 * np.abs(f[:, :, 2])).any(axis=1),
         "orientation": np.square(task.projected_gravity[:, :2]).sum(axis=1),
         "alive": ~task.terminated,

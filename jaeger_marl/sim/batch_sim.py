@@ -112,6 +112,10 @@ class BatchSim:
         self.foot_contact = np.zeros((n, 2), dtype=bool)
         self.diverged = np.zeros(n, dtype=bool)
         self.targets = np.zeros((n, robot.num_dof))
+        # The robot's weight (N) under each world's drawn link masses: foot forces are read in it.
+        robot_bodies = m.body_rootid == m.body_rootid[m.body(robot.base_name).id]
+        self._link_weights = np.where(robot_bodies, -m.opt.gravity[2] * m.body_mass, 0.0)[1:]
+        self.weight = np.zeros(n)
         self._nominal = self._randomizer.nominal(m)  # what a reset with randomisation off writes
         for name, value in self._nominal.items():
             setattr(self, name, np.repeat(np.asarray(value, dtype=float)[None], n, axis=0))
@@ -207,6 +211,7 @@ class BatchSim:
         drawn = self._randomizer.sample(self.rng, k)
         for name in DYNAMICS_FIELDS:
             getattr(self, name)[ids] = drawn.get(name, self._nominal[name])
+        self.weight[ids] = self.mass_scale[ids] @ self._link_weights
         delay = drawn.get("control_delay")
         self.delay_substeps[ids] = 0 if delay is None else np.round(delay / self.dt)
         for j, w in enumerate(ids):
@@ -276,6 +281,7 @@ class BatchSim:
 
     def load_state_dict(self, state: dict) -> None:
         snapshot.restore(self, state, scalars=("_head",), retired=RETIRED_STATE)
+        self.weight[:] = self.mass_scale @ self._link_weights  # snapshots before it was kept
         for w in range(self.num_worlds):
             self._apply_dynamics(w)
 

@@ -84,7 +84,6 @@ class WbcTask:
         self.terms = active_terms(cfg.mode, cfg.reward_weights)
         self.dt = self.sim.policy_dt
         self.max_steps = int(round(cfg.episode_length_s / self.dt))
-        self.weight = float(self.sim.model.body_subtreemass[1] * 9.81)
         lo, hi = self.robot.joint_range[:, 0], self.robot.joint_range[:, 1]
         mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * cfg.soft_limit
         self.soft_range = np.stack([mid - half, mid + half], axis=1)
@@ -146,7 +145,8 @@ class WbcTask:
         simulator = {name: getattr(sim, name) for name in (
             "base_pos", "base_quat", "base_lin_vel_world", "base_lin_vel", "base_ang_vel", "joint_pos",
             "joint_vel", "joint_acc", "torque", "foot_pos", "foot_force", "foot_contact", "diverged",
-            "friction", "mass_scale", "base_com_offset", "kp_scale", "kd_scale", "delay_substeps")}
+            "friction", "mass_scale", "base_com_offset", "kp_scale", "kd_scale", "delay_substeps",
+            "weight")}
         task = {name: getattr(self, name) for name in (
             "clip", "clip_time", "gait_phase", "steps", "command", "ref_dof", "ref_roll_pitch",
             "ref_feet_height", "actions", "prev_actions", "prev_prev_actions", "air_time",
@@ -167,12 +167,12 @@ class WbcTask:
             history=self._ring, term_values=self._term_values, term_scale=self._term_scale,
             pose_mode=cfg.mode == "pose",
             obs_scales=np.array([cfg.ang_vel_scale, cfg.lin_vel_scale, cfg.dof_pos_scale, cfg.dof_vel_scale]),
-            weight=self.weight, physics_dt=sim.dt, policy_dt=self.dt, action_scale=r.action_scale,
+            physics_dt=sim.dt, policy_dt=self.dt, action_scale=r.action_scale,
             gait_period=cfg.gait_period, resample_every=self._resample_every,
             stance_fraction=cfg.stance_fraction, swing_height=cfg.swing_height,
             max_roll_pitch=cfg.max_roll_pitch, min_height=cfg.min_base_height * r.base_height,
             max_steps=self.max_steps, clock_tolerance=CLOCK_TOLERANCE,
-            air_time_target=cfg.air_time_target, max_contact_force=cfg.max_contact_force * self.weight))
+            air_time_target=cfg.air_time_target, max_contact_force=cfg.max_contact_force))
         self._prepare_step = compiled_for(kernels.prepare_step, self._arrays, self.actions,
                                           cfg.hold_upper_default)
         self._after_step = compiled_for(kernels.after_step, self._arrays, cfg.amplitude_scale,

@@ -45,6 +45,7 @@ class TaskArrays(NamedTuple):
     kp_scale: np.ndarray  # [N, d]
     kd_scale: np.ndarray
     delay_substeps: np.ndarray  # [N] int
+    weight: np.ndarray  # [N] the robot's weight under the world's masses (N); foot forces are read in it
     # Robot
     default_pose: np.ndarray  # [d]
     upper_idx: np.ndarray
@@ -100,7 +101,6 @@ class TaskArrays(NamedTuple):
     pose_mode: bool
     obs_scales: np.ndarray  # ang_vel, lin_vel, dof_pos, dof_vel
     term_scale: np.ndarray  # [terms] weight x dt, 0 for inactive terms
-    weight: float  # N; foot forces are observed in body weights
     physics_dt: float
     policy_dt: float
     action_scale: float  # rad per action unit
@@ -113,7 +113,7 @@ class TaskArrays(NamedTuple):
     max_steps: int
     clock_tolerance: float  # s
     air_time_target: float
-    max_contact_force: float  # N
+    max_contact_force: float  # in the world's robot weights
 
 
 NOT_FINITE, NOTHING_DUE, COMMANDS_DUE = -1, 0, 1  # what prepare_step reports
@@ -324,7 +324,7 @@ def _observe(t, worlds):
         k += d
         for foot in range(2):
             for i in range(3):
-                st[k] = t.foot_force[w, foot, i] / t.weight
+                st[k] = t.foot_force[w, foot, i] / t.weight[w]
                 k += 1
         st[k] = t.delay_substeps[w] * t.physics_dt
 

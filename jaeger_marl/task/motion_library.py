@@ -99,7 +99,11 @@ class MotionLibrary:
         self._derive_root_motion()
 
     def _derive_root_motion(self) -> None:
-        """Root velocities (world and heading frame), yaw rate, roll and pitch per frame."""
+        """Root velocities (world and heading frame), yaw rate, roll and pitch per frame.
+
+        The yaw rate is the root's angular velocity about its own z axis, as the robot's gyro reads
+        it (the reward compares the two): the yaw angle's rate differs from it once the root rolls
+        or pitches."""
         rpy = quat_to_rpy(self.root_quat)
         self.roll, self.pitch, yaw = rpy[:, 0], rpy[:, 1], rpy[:, 2]
         self.lin_vel_heading = np.zeros((len(self.dof_pos), 2))
@@ -116,11 +120,11 @@ class MotionLibrary:
             dq = np.gradient(q, axis=0) * fps
             w, v, dw, dv = q[:, :1], q[:, 1:], dq[:, :1], dq[:, 1:]
             self.root_ang_vel[sl] = 2.0 * (w * dv - dw * v + np.cross(v, dv))  # 2 (dq q*) vector part
+            self.yaw_rate[sl] = 2.0 * (w * dv - dw * v - np.cross(v, dv))[:, 2]  # 2 (q* dq): body frame
             vel = self.root_lin_vel[sl, :2]
             c, s = np.cos(yaw[sl]), np.sin(yaw[sl])
             self.lin_vel_heading[sl, 0] = c * vel[:, 0] + s * vel[:, 1]
             self.lin_vel_heading[sl, 1] = -s * vel[:, 0] + c * vel[:, 1]
-            self.yaw_rate[sl] = np.gradient(np.unwrap(yaw[sl])) * fps
 
     def __len__(self) -> int:
         return len(self.clips)

@@ -147,8 +147,8 @@ def score(c, out):
         for foot in range(2):
             f = c.foot_force[w, foot]
             air += (c.air_time_at_touchdown[w, foot] - c.air_time_target) * c.first_contact[w, foot]
-            excess = max(math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2) - c.max_contact_force, 0.0)
-            contact_force += (excess / c.weight) ** 2
+            in_weights = math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2) / c.weight[w]
+            contact_force += max(in_weights - c.max_contact_force, 0.0) ** 2
             stumble |= math.hypot(f[0], f[1]) > 5.0 * abs(f[2])
         moving = math.hypot(c.command[w, 0], c.command[w, 1]) > 0.1
         out[FEET_AIR_TIME, w] = air if moving else 0.0
