@@ -19,10 +19,12 @@ import numpy as np
 from jaeger_marl.held import kernel_input
 from jaeger_marl.task import TaskConfig, WbcTask
 
+from .one_world import OneWorldEnv
+
 GYMNASIUM_ID = "jaeger_marl/HumanoidWbc-v0"
 
 
-class HumanoidWbcGymEnv(gymnasium.Env):
+class HumanoidWbcGymEnv(OneWorldEnv, gymnasium.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
     def __init__(self, robot: str = "h1", mode: str = "root", render_mode: Optional[str] = None,
@@ -37,7 +39,6 @@ class HumanoidWbcGymEnv(gymnasium.Env):
         self.action_space = gymnasium.spaces.Box(t.action_low, t.action_high, dtype=np.float32)
         self.joint_names = t.robot.joint_names
         self._info_keys = tuple(f"reward/{name}" for name in t.reward_terms)
-        self._renderer = None
 
     def _info(self) -> dict:
         t = self.task
@@ -48,8 +49,7 @@ class HumanoidWbcGymEnv(gymnasium.Env):
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
         super().reset(seed=seed)
-        if seed is not None:
-            self.task.seed(seed)
+        self._seed_for_reset(seed)
         self.task.reset()
         return self.task.world_window(self.task.config.lower_history, 0), self._info()
 
@@ -68,16 +68,14 @@ class HumanoidWbcGymEnv(gymnasium.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        if self._renderer is None:
+        if self._view is None:
             from jaeger_marl.sim.render import WorldRenderer
 
-            self._renderer = WorldRenderer(self.task.sim)
-        return self._renderer.render(0)
+            self._view = WorldRenderer(self.task.sim)
+        return self._view.render(0)
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._close_view()
         self.task.close()
 
 

@@ -23,11 +23,13 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 from jaeger_marl.robots.robot import as_slice
 from jaeger_marl.task import TaskConfig, WbcTask
 
+from .one_world import OneWorldEnv
+
 AGENTS = ("upper", "lower")
 _AGENT_SET = frozenset(AGENTS)
 
 
-class HumanoidWbcParallelEnv(ParallelEnv):
+class HumanoidWbcParallelEnv(OneWorldEnv, ParallelEnv):
     metadata = {"render_modes": ["human", "rgb_array"], "name": "humanoid_wbc_v0",
                 "is_parallelizable": True, "render_fps": 50}
 
@@ -58,7 +60,6 @@ class HumanoidWbcParallelEnv(ParallelEnv):
         # agent -> (its joints, its action shape); a contiguous joint group is a slice (no gather)
         self._action_layout = {a: (as_slice(self.groups[a]), self.action_spaces[a].shape) for a in AGENTS}
         self._reward_keys = tuple(f"reward/{name}" for name in self.task.reward_terms)
-        self._view = None  # a WorldRenderer or WorldViewer, made on first render()
 
     # The same space object on every call (PettingZoo's API test checks identity).
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
@@ -85,8 +86,7 @@ class HumanoidWbcParallelEnv(ParallelEnv):
         return {AGENTS[0]: info, AGENTS[1]: info.copy()}
 
     def reset(self, seed: Optional[int] = None, options: Optional[dict] = None):
-        if seed is not None:
-            self.task.seed(seed)
+        self._seed_for_reset(seed)
         self.task.reset()
         self.agents = list(AGENTS)
         return self._observations(), self._infos()
@@ -146,9 +146,7 @@ class HumanoidWbcParallelEnv(ParallelEnv):
         return None
 
     def close(self) -> None:
-        if self._view is not None:
-            self._view.close()
-            self._view = None
+        self._close_view()
         self.task.close()
 
 

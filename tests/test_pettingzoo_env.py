@@ -4,6 +4,7 @@ checking, rendering, and interop (TorchRL's PettingZooWrapper, SuperSuit vector 
 from __future__ import annotations
 
 import contextlib
+import copy as copying
 import pickle
 import warnings
 
@@ -15,7 +16,7 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, sta
 from pettingzoo.test.render_test import collect_render_results
 
 import jaeger_marl
-from jaeger_marl.envs import humanoid_wbc_v0
+from jaeger_marl.envs import gym_single, humanoid_wbc_v0
 
 ACT_DIM = {"h1": {"upper": 9, "lower": 10}, "h1_2": {"upper": 9, "lower": 12}}
 OBS_DIM = {"h1": 87, "h1_2": 95}
@@ -404,6 +405,47 @@ def test_pickled_copy_continues_identically(make):
         assert not np.shares_memory(copy.task.sim.qpos, env.task.sim.qpos)
     finally:
         copy.close()
+
+
+ONE_WORLD_FRONT_ENDS = {"pettingzoo": humanoid_wbc_v0.parallel_env, "gymnasium": gym_single.HumanoidWbcGymEnv}
+
+
+@pytest.mark.parametrize("front_end", ONE_WORLD_FRONT_ENDS)
+def test_an_env_that_has_rendered_still_copies(front_end):
+    """Vector envs copy by pickling or deepcopy; an OpenGL context cannot be copied, so a copy
+    leaves the renderer behind and makes its own on its first render()."""
+    env = ONE_WORLD_FRONT_ENDS[front_end]("h1", render_mode="rgb_array", episode_length_s=1.0)
+    env.reset(seed=0)
+    first, second = env.render(), env.render()  # a renderer's first frame differs a little
+    copies = [pickle.loads(pickle.dumps(env)), copying.deepcopy(env)]
+    try:
+        for twin in copies:  # the same state, drawn by a new renderer
+            np.testing.assert_array_equal(twin.render(), first)
+            np.testing.assert_array_equal(twin.render(), second)
+        np.testing.assert_array_equal(env.render(), second)  # the original keeps its own
+    finally:
+        for e in (env, *copies):
+            e.close()
+
+
+@pytest.mark.parametrize("front_end", ONE_WORLD_FRONT_ENDS)
+def test_copies_made_before_the_first_reset_do_not_replay_each_other(front_end):
+    """Gymnasium's seeding rule: the first reset without a seed draws fresh entropy, so copies
+    of a never-reset env (how vector envs make their copies) draw their own commands; a seed
+    still makes them equal."""
+    env = ONE_WORLD_FRONT_ENDS[front_end]("h1", episode_length_s=1.0)
+    copies = [pickle.loads(pickle.dumps(env)) for _ in range(3)]
+    try:
+        for twin in copies:
+            twin.reset()
+        commands = [twin.task.command[0].copy() for twin in copies]
+        assert not np.array_equal(commands[0], commands[1]) and not np.array_equal(commands[1], commands[2])
+        for twin in copies:
+            twin.reset(seed=3)
+        np.testing.assert_array_equal(copies[0].task.command, copies[1].task.command)
+    finally:
+        for e in (env, *copies):
+            e.close()
 
 
 # ----------------------------------------------------------------------------------- interop
