@@ -105,12 +105,15 @@ class BaseKL:
 
 class StageStepper(DefaultOptimizationStepper):
     """One optimiser step on the current stage's loss terms: the PPO terms of ``ppo_actors`` (and
-    the critic's), plus any auxiliary losses, which are logged as ``loss_<name>``."""
+    the critic's), plus auxiliary losses, each logged as ``loss_<name>``: the stage's own
+    (``stage_aux``, which the curriculum replaces at every stage change) and the user's (``aux``,
+    kept through every stage)."""
 
     def __init__(self):
         super().__init__()
-        self.ppo_actors: set[str] | None = None  # None = every actor
-        self.aux: dict[str, callable] = {}
+        self.ppo_actors: set[str] | None = None  # None = every actor; set by the curriculum
+        self.stage_aux: dict[str, Callable] = {}
+        self.aux: dict[str, Callable] = {}
 
     def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
         if self.ppo_actors is None or self.ppo_actors:
@@ -121,7 +124,7 @@ class StageStepper(DefaultOptimizationStepper):
                 losses = losses.exclude(*frozen)
         else:  # a supervised stage: only the critic keeps learning from the rewards
             losses = TensorDict({"loss_critic": trainer.loss_module.critic_loss(sub_batch)}, batch_size=[])
-        for name, loss_fn in self.aux.items():
+        for name, loss_fn in {**self.stage_aux, **self.aux}.items():
             losses.set(f"loss_{name}", loss_fn(sub_batch))
         total = sum(v for k, v in losses.items() if k.startswith("loss_"))
         total.backward()
@@ -162,21 +165,23 @@ class Curriculum(TrainerHookBase):
         stage = self.stage
         amplitude = self.cfg.init_amplitude if stage == "init" else self.full_amplitude
         self.task.set_curriculum(amplitude_scale=amplitude, hold_upper_default=stage == "base")
+        if BASE in self.companions:  # only init reads the base policy
+            self.companions[BASE].awake = stage == "init"
         transformer = self.policy.transformer
         if stage == "base":
             self.stepper.ppo_actors = {transformer}
-            self.stepper.aux = {}
+            self.stepper.stage_aux = {}
         elif stage == "init":
             if snapshot_base:  # pi_base := the lower body's policy as the base stage left it
                 base = self.companions[BASE]
                 base.module[0].module.load_state_dict(self.policy.nets[transformer].state_dict())
                 self._continue_base_memory()
             self.stepper.ppo_actors = set()
-            self.stepper.aux = {"imitation_upper": UpperImitation(self.policy, self.task, self.cfg.mse_coeff),
-                                "kl_base": BaseKL(self.policy, self.cfg.kl_coeff)}
+            self.stepper.stage_aux = {"imitation_upper": UpperImitation(self.policy, self.task, self.cfg.mse_coeff),
+                                      "kl_base": BaseKL(self.policy, self.cfg.kl_coeff)}
         else:
             self.stepper.ppo_actors = None
-            self.stepper.aux = {}
+            self.stepper.stage_aux = {}
 
     def _continue_base_memory(self) -> None:
         """The companion's memory was built by its network before the snapshot, and a memory

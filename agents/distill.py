@@ -105,7 +105,9 @@ class DistillRun:
         if self.checkpoint_path.exists():
             raise FileExistsError(f"{self.dir} already holds a distilled student; choose another --run-dir")
         threads = TorchThreads(self.cfg.run.torch_threads, self.cfg.run.update_threads)
-        torch.manual_seed(self.cfg.run.seed)
+        # Not the run's seed: the student has the root teacher's sizes, and with its seed too it
+        # would start at that teacher's own initial weights.
+        torch.manual_seed(self.cfg.run.seed + 1)
 
         collectors, self.envs, self.teachers = [], {}, {}
         self.student = None

@@ -90,16 +90,26 @@ class ReturnScale(TrainerHookBase):
         self.count, self.mean, self.var = 0, 0.0, 1.0
 
     def __call__(self, batch: TensorDictBase) -> torch.Tensor:
-        reward = batch.get(("next", "reward"))  # [N, T, 1]
+        """A collected batch's rewards [N, T, 1], scaled by the statistics that include them."""
+        reward = batch.get(("next", "reward"))
         done = batch.get(("next", "done"))
-        self.running = self.running.to(reward.device)
-        returns = torch.empty_like(reward[..., 0])
-        for t in range(reward.shape[1]):
-            self.running = self.running * self.gamma + reward[:, t, 0]
-            returns[:, t] = self.running
-            self.running = self.running * ~done[:, t, 0]
+        returns = torch.stack([self._accumulate(reward[:, t, 0], done[:, t, 0])
+                               for t in range(reward.shape[1])], dim=1)
         self._update(returns.reshape(-1).double())
         return reward / (self.var ** 0.5 + self.epsilon)
+
+    def scale_step(self, reward: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
+        """One step's rewards [N], scaled as they arrive (gymnasium's NormalizeReward), for a
+        trainer that takes its rewards from the env, as rsl_rl does."""
+        self._update(self._accumulate(reward, done).double())
+        return reward / (self.var ** 0.5 + self.epsilon)
+
+    def _accumulate(self, reward: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
+        """Every world's discounted return after this step's rewards [N], restarted where it ended."""
+        self.running = self.running.to(reward.device) * self.gamma + reward
+        returns = self.running
+        self.running = self.running * ~done
+        return returns
 
     def _update(self, x: torch.Tensor) -> None:
         """Chan et al.'s parallel update of the running mean and variance."""

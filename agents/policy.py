@@ -128,7 +128,7 @@ class ActorCritic:
             return PolicyStep(self.nets["whole"])
         return PolicyStep(self.nets["lower"], self.nets["upper"], self.groups["upper"], self.groups["lower"])
 
-    def frozen_copy(self, prefix: str, names: tuple[str, ...] | None = None) -> TensorDictSequential:
+    def frozen_copy(self, prefix: str, names: tuple[str, ...] | None = None) -> Companion:
         """A companion: frozen copies of the actor networks ``names`` (default all) writing
         ``(prefix, name, "loc")`` and ``(prefix, name, "scale")``."""
         modules = []
@@ -137,7 +137,30 @@ class ActorCritic:
                 continue
             frozen = copy.deepcopy(net).requires_grad_(False)
             modules.append(_gaussian_module(name, frozen, (prefix, name), owner=prefix))
-        return TensorDictSequential(*modules)
+        return Companion(*modules)
+
+
+class Companion(TensorDictSequential):
+    """Frozen actors beside the acting policy (:meth:`ActorCritic.frozen_copy`) that run only
+    while ``awake``. Asleep (the base policy outside the curriculum's ``init`` stage, where nothing
+    reads it) it writes NaN Gaussians, so a collector's batch keeps one set of keys and a read of
+    them is loud, and leaves its memory to the env, which carries it unchanged. Its transformer
+    step costs about as much as the acting policy's own."""
+
+    def __init__(self, *modules: TensorDictModule):
+        super().__init__(*modules)
+        self.awake = True
+
+    def forward(self, tensordict: TensorDictBase, tensordict_out=None, **kwargs) -> TensorDictBase:
+        if self.awake:
+            return super().forward(tensordict, tensordict_out, **kwargs)
+        for module in self.module:
+            observation = tensordict.get(module.in_keys[0])
+            actions = module.module.head.log_std.numel()
+            nan = torch.full((*observation.shape[:-1], actions), float("nan"), device=observation.device)
+            for key in module.out_keys[:2]:  # loc, scale
+                tensordict.set(key, nan)
+        return tensordict
 
 
 def build_policy(env, model: ModelConfig) -> ActorCritic:

@@ -5,9 +5,13 @@ The Gymnasium view's contract (:mod:`jaeger_marl.envs.gym_single`): the observat
 15-step history window, the action one vector for the whole body in the robot's joint order.
 rsl_rl needs a vectorised env, so :class:`RslRlVecEnv` serves that contract for N worlds of one
 :class:`WbcTask` (the same task, rewards and randomisation as the MAPPO recipes) and gives the
-critic the same privileged ``state``. PPO hyperparameters are the run's (``cfg.ppo``, with a fixed
-learning rate as in the MAPPO runs), so a comparison at equal frames isolates the controller:
-one MLP for the whole body against JAEGER's two agents. Needs ``pip install rsl-rl-lib``.
+critic the same privileged ``state``. PPO is set up as the MAPPO recipes' is: the run's
+hyperparameters (``cfg.ppo``, a fixed learning rate), rewards divided by the running std of the
+return (:class:`~.hooks.ReturnScale`, here as they arrive), an unclipped value loss and advantages
+normalised per minibatch; the same number of frames (whole batches, as TorchRL's collector
+counts them). So a comparison at equal frames isolates the controller: one MLP for the whole body
+against JAEGER's two agents. rsl_rl's own logs therefore show scaled rewards. Needs
+``pip install rsl-rl-lib``.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from jaeger_marl import MissingExtra
 from jaeger_marl.atomic import atomic_write
 
 from .config import TrainConfig
+from .hooks import ReturnScale
 from .policy import SplitAction
 from .threads import torch_threads
 from .trainer import make_task
@@ -45,6 +50,7 @@ class RslRlVecEnv(VecEnv):
         self.max_episode_length = self.task.max_steps
         self.device = cfg.run.device
         self.cfg = {"task": self.task.config.to_dict()}
+        self.return_scale = ReturnScale(cfg.ppo.gamma, self.num_envs)
 
     @property
     def episode_length_buf(self) -> torch.Tensor:
@@ -62,8 +68,8 @@ class RslRlVecEnv(VecEnv):
     def step(self, actions: torch.Tensor):
         t = self.task
         t.step(actions.detach().cpu().double().numpy())
-        rewards = torch.tensor(t.reward, dtype=torch.float32)
         dones = torch.tensor(t.terminated | t.truncated)
+        rewards = self.return_scale.scale_step(torch.tensor(t.reward, dtype=torch.float32), dones)
         extras = {"time_outs": torch.tensor(t.truncated),
                   "log": {f"/reward/{k}": float(v.mean()) for k, v in t.reward_terms.items()}}
         finished = np.flatnonzero(dones.numpy())
@@ -86,7 +92,8 @@ def train_config(cfg: TrainConfig) -> dict:
                       "num_mini_batches": ppo.num_minibatches, "clip_param": ppo.clip_epsilon,
                       "gamma": ppo.gamma, "lam": ppo.lmbda, "value_loss_coef": ppo.critic_coeff,
                       "entropy_coef": ppo.entropy_coeff, "learning_rate": ppo.lr,
-                      "max_grad_norm": ppo.max_grad_norm, "schedule": "fixed"},
+                      "max_grad_norm": ppo.max_grad_norm, "schedule": "fixed",
+                      "use_clipped_value_loss": False, "normalize_advantage_per_mini_batch": True},
         "actor": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu",
                   "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": cfg.model.init_std}},
         "critic": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu"},
@@ -110,7 +117,8 @@ def train(cfg: TrainConfig, run_dir: Path) -> Path:
         try:
             runner_cfg = train_config(cfg)
             runner = OnPolicyRunner(env, runner_cfg, log_dir=str(run_dir / "rsl_rl"), device=cfg.run.device)
-            iterations = max(1, cfg.run.total_frames // (runner_cfg["num_steps_per_env"] * env.num_envs))
+            batch = runner_cfg["num_steps_per_env"] * env.num_envs
+            iterations = -(-cfg.run.total_frames // batch)  # whole batches up to the budget, as TorchRL's
             runner.learn(iterations)
         finally:
             env.close()

@@ -13,10 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.envs.utils import step_mdp
 
 from jaeger_marl.agents.config import TrainConfig, load_config
 from jaeger_marl.agents.evaluate import ROOT_METRICS, evaluate
+from jaeger_marl.agents.hooks import ReturnScale
 from jaeger_marl.agents.mappo import GroupPPOLoss, make_gae, shared_reward
 from jaeger_marl.agents.networks import GatedTransformerXL, GTrXLBlock, LowerActor, MLPActor
 from jaeger_marl.agents.policy import MEMORY, MEMORY_VALID, build_policy
@@ -118,6 +120,31 @@ def test_logged_reward_per_step_is_the_env_reward_not_the_critics_scaled_one():
     stats = TrainingStats(("a", "b"))(batch)
     assert stats["reward_per_step"] == pytest.approx(env_reward.mean().item())
     assert stats["reward/a"] == stats["reward/b"] == 1.0
+
+
+def test_return_scale_divides_by_the_std_of_the_discounted_return():
+    """A batch is scaled by the statistics that include it; scaling step by step as rewards arrive
+    (the rsl_rl baseline) reaches the same statistics; a done restarts a world's return."""
+    gamma, rng = 0.9, np.random.default_rng(0)
+    reward = torch.as_tensor(rng.normal(1.0, 2.0, (3, 6, 1)), dtype=torch.float32)
+    done = torch.zeros(3, 6, 1, dtype=torch.bool)
+    done[1, 2] = True
+    returns = np.zeros((3, 6))
+    for w in range(3):
+        running = 0.0
+        for t in range(6):
+            running = gamma * running + float(reward[w, t, 0])
+            returns[w, t] = running
+            running *= not done[w, t, 0]
+    batch = ReturnScale(gamma, num_worlds=3)
+    scaled = batch(TensorDict({("next", "reward"): reward, ("next", "done"): done}, batch_size=[3, 6]))
+    torch.testing.assert_close(scaled, reward / returns.std(), rtol=1e-5, atol=0)
+    stepwise = ReturnScale(gamma, num_worlds=3)
+    for t in range(6):
+        step = stepwise.scale_step(reward[:, t, 0], done[:, t, 0])
+        torch.testing.assert_close(step, reward[:, t, 0] / returns[:, :t + 1].std(), rtol=1e-5, atol=0)
+    assert stepwise.count == batch.count == 18
+    np.testing.assert_allclose([stepwise.mean, stepwise.var], [batch.mean, batch.var], rtol=1e-9)
 
 
 def test_mlp_actor_shapes_and_initial_std():
@@ -230,7 +257,7 @@ TRAIN_SCRIPT = """
 import os, sys
 from jaeger_marl.agents.config import load_config
 from jaeger_marl.agents.trainer import MappoRun
-cfg = load_config("quick", sys.argv[2:], recipe="jaeger")  # crosses all three stages
+cfg = load_config("quick", sys.argv[2:], recipe="jaeger")  # three stages
 from pathlib import Path
 resume = (Path(sys.argv[1]) / "checkpoints" / "last.pt").exists()
 run = MappoRun(cfg, sys.argv[1], progress_bar=False, resume=resume)
@@ -244,7 +271,8 @@ run.close()
 
 
 def test_killed_run_resumes_to_the_same_result(tmp_path):
-    args = [*TINY, "run.total_frames=640", "run.checkpoint_every_frames=128"]
+    # stages: base to 192 frames, init to 384 (the kill and the checkpoint resumed), rl to 640
+    args = [*TINY, "run.total_frames=640", "run.checkpoint_every_frames=128", "curriculum.init_fraction=0.3"]
     script = tmp_path / "train.py"
     script.write_text(TRAIN_SCRIPT)
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
@@ -256,7 +284,8 @@ def test_killed_run_resumes_to_the_same_result(tmp_path):
                           env={**env, "DIE_AT_FRAMES": "320"}, capture_output=True)
     assert died.returncode == 137
     ckpt = tmp_path / "cut" / "checkpoints" / "last.pt"
-    assert torch.load(ckpt, weights_only=False)["trainer"]["collected_frames"] == 256
+    saved = torch.load(ckpt, weights_only=False)
+    assert saved["trainer"]["collected_frames"] == 256 and saved["hooks"]["curriculum"]["index"] == 1
     assert any(line.startswith("320,") for line in (tmp_path / "cut" / "metrics.csv").read_text().splitlines())
     subprocess.run([sys.executable, str(script), str(tmp_path / "cut"), *args], check=True, env=env,
                    capture_output=True)

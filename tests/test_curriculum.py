@@ -131,6 +131,9 @@ def test_init_stage_snapshots_the_base_and_fits_the_upper_body(tmp_path):
     def first_init_batch(batch):  # collected after the snapshot, before any init update
         if curriculum.stage == "init" and "batch" not in seen:
             seen["batch"] = batch.select(("base", "lower", "loc"), ("lower", "loc")).clone()
+        base_loc = batch.get(("base", "lower", "loc"))  # the companion sleeps where nothing reads it
+        seen.setdefault("base_loc", {}).setdefault(curriculum.stage, set()).add(
+            "nan" if base_loc.isnan().all() else "finite" if base_loc.isfinite().all() else "mixed")
 
     run.trainer.register_op("post_steps", watch)
     run.trainer.register_op("pre_steps_log", first_init_batch)
@@ -142,6 +145,7 @@ def test_init_stage_snapshots_the_base_and_fits_the_upper_body(tmp_path):
     torch.testing.assert_close(seen["batch"]["base", "lower", "loc"], seen["batch"]["lower", "loc"],
                                rtol=0, atol=0)
     assert seen["amplitude"] == 0.5 and seen["hold"] is False
+    assert seen["base_loc"] == {"base": {"nan"}, "init": {"finite"}, "rl": {"nan"}}
     imitation = [v for _, v in metric_rows(tmp_path / "run", "loss_imitation_upper")]
     assert len(imitation) >= 10 and np.mean(imitation[-3:]) < 0.7 * np.mean(imitation[:3])
     kl = [v for _, v in metric_rows(tmp_path / "run", "loss_kl_base")]
@@ -152,6 +156,17 @@ def test_init_stage_snapshots_the_base_and_fits_the_upper_body(tmp_path):
     stages = metric_rows(tmp_path / "run", "curriculum/stage")
     assert [v for _, v in stages] == sorted(v for _, v in stages) and stages[-1][1] == 2.0
     assert task.config.amplitude_scale == 1.0
+
+
+def test_a_users_loss_term_is_kept_through_every_stage(tmp_path):
+    run = MappoRun(tiny("jaeger", "run.total_frames=640"), tmp_path / "run", progress_bar=False)
+    actor = run.policy.nets["upper"]
+    run.stepper.aux["l2"] = lambda batch: 1e-4 * sum(p.pow(2).sum() for p in actor.parameters())
+    run.train()
+    run.close()
+    stages = {v for _, v in metric_rows(tmp_path / "run", "curriculum/stage")}
+    assert stages == {0.0, 1.0, 2.0}
+    assert [f for f, _ in metric_rows(tmp_path / "run", "loss_l2")] == list(range(64, 641, 64))  # every batch
 
 
 def test_base_kl_reads_the_companions_record():
@@ -204,13 +219,17 @@ def test_rsl_rl_vec_env_serves_the_gym_views_contract():
         obs, rewards, dones, extras = env.step(torch.zeros(4, env.num_actions))
         assert rewards.shape == (4,) and dones.shape == (4,)
         if step < 5:  # (at step 5 the worlds restart, which clears the task's reward buffer)
-            np.testing.assert_allclose(rewards.numpy(), task.reward.astype(np.float32))
+            std = env.return_scale.var ** 0.5 + env.return_scale.epsilon  # scaled as MAPPO's are
+            np.testing.assert_allclose(rewards.numpy() * std, task.reward, rtol=1e-5)
     # 0.1 s episodes end by truncation at step 5: reported as time-outs, then restarted in place
     assert dones.all() and extras["time_outs"].all() and (task.steps == 0).all()
     assert "/reward/alive" in extras["log"]
     rc = train_config(cfg)
     assert rc["num_steps_per_env"] * cfg.run.num_worlds == cfg.ppo.frames_per_batch
     assert rc["algorithm"]["learning_rate"] == cfg.ppo.lr and rc["algorithm"]["schedule"] == "fixed"
+    # MAPPO's losses: TorchRL's ClipPPOLoss has no value clipping and normalises per minibatch
+    assert not rc["algorithm"]["use_clipped_value_loss"]
+    assert rc["algorithm"]["normalize_advantage_per_mini_batch"]
     # the trained MLP acts on the TorchRL env's keys, split into the two groups
     mlp = torch.nn.Linear(obs["policy"].shape[1], env.num_actions)
     env.close()
@@ -226,15 +245,16 @@ def test_rsl_rl_recipe_trains_and_evaluates_through_the_cli(tmp_path, capsys):
 
     run_dir = tmp_path / "rsl"
     args = ["train", "--recipe", "rsl_rl", "--run-dir", str(run_dir),
-            *[a for s in [*TINY, "run.total_frames=128"] for a in ("--set", s)]]
+            *[a for s in [*TINY, "run.total_frames=100"] for a in ("--set", s)]]
     assert main(args) == 0
     rows = json.loads((run_dir / "eval.json").read_text())
     assert set(rows) == {"trained", "zero-action"} and 0.0 <= rows["trained"]["survival"] <= 1.0
     assert (run_dir / "policy.pt").is_file()
-    # it learned: two iterations of 64 frames, each a full set of PPO updates that moved the actor
+    # it learned: two iterations of 64 frames (whole batches up to 100 frames, as TorchRL's
+    # collector counts them), each a full set of PPO updates that moved the actor
     from jaeger_marl.agents.rsl_rl_baseline import train_config
 
-    algorithm = train_config(tiny("rsl_rl", "run.total_frames=128"))["algorithm"]
+    algorithm = train_config(tiny("rsl_rl", "run.total_frames=100"))["algorithm"]
     first, last = (torch.load(run_dir / "rsl_rl" / f"model_{i}.pt", weights_only=False) for i in (0, 1))
     updates = {int(state["step"]) for state in last["optimizer_state_dict"]["state"].values()}
     assert last["iter"] == 1 and updates == {2 * algorithm["num_learning_epochs"] * algorithm["num_mini_batches"]}
@@ -265,6 +285,10 @@ def test_distillation_fits_the_matching_teacher_in_both_modes(teachers, tmp_path
     from jaeger_marl.agents.distill import DistillRun
 
     run = DistillRun(teachers, tmp_path / "student", total_frames=640, lr=3e-3, progress_bar=False)
+    torch.manual_seed(run.cfg.run.seed)  # as the root teacher's run drew its initial weights
+    teacher_start = build_policy(run.envs["root"], run.cfg.model)
+    assert not torch.equal(run.student.nets["lower"].head.mean[0].weight,
+                           teacher_start.nets["lower"].head.mean[0].weight)
     batch = next(iter(run.collector))
     assert batch.shape[0] == 4  # two worlds per mode, concatenated
     # the recorded labels are the matching teacher's own means: here the (memoryless) upper MLP's
