@@ -37,13 +37,24 @@ def load_actor_critic(checkpoint_path: str | Path):
     from .trainer import make_env
 
     state = ckpt.load(checkpoint_path)
-    cfg = TrainConfig.from_dict(state["config"])
+    try:
+        cfg = TrainConfig.from_dict(state["config"])
+    except ValueError as exc:
+        raise ValueError(f"{checkpoint_path}: its config: {exc}") from None
     env = make_env(cfg, num_worlds=1)
     policy = build_policy(env, cfg.model)
     widths = {g: env.observation_spec[g, "observation"].shape[-1] for g in ("upper", "lower")}
     env.close()
     for name, module in policy.modules().items():
-        module.load_state_dict(state["modules"][name])
+        try:
+            module.load_state_dict(state["modules"][name])
+        except (KeyError, TypeError, RuntimeError) as exc:  # missing, not weights, other sizes
+            detail = " ".join(str(exc).split())[:300]
+            raise ValueError(f"{checkpoint_path}: the {name!r} weights do not fit the checkpoint's own "
+                             f"config ({type(exc).__name__}: {detail})") from None
+        if not all(parameter.isfinite().all() for parameter in module.parameters()):
+            raise ValueError(f"{checkpoint_path}: the {name!r} weights hold NaN or inf (saved by a run "
+                             "that diverged); nothing to act with")
     return cfg, policy, widths
 
 
@@ -64,9 +75,9 @@ def load_policy(checkpoint_path: str | Path):
         from jaeger_marl.robots import get_robot
 
         from . import rsl_rl_baseline
-        from .config import TrainConfig
+        from .config import read_config
 
-        cfg = TrainConfig.from_dict(json.loads((path.parent / "config.json").read_text()))
+        cfg = read_config(path.parent / "config.json")
         return cfg, rsl_rl_baseline.load_actor(path.parent, get_robot(cfg.run.robot), cfg.run.device)
     cfg, policy, _ = load_actor_critic(path)
     return cfg, policy.acting
@@ -105,15 +116,15 @@ def _train_mappo(cfg, run_dir: Path | None, resume: bool):
 
 def _train_rsl_rl(cfg, run_dir: Path | None, resume: bool):
     from . import rsl_rl_baseline
-    from .trainer import fresh_run_dir
+    from .config import write_config
+    from .trainer import fresh_run_dir, refuse_existing_run
 
     if resume:
         raise ValueError("--resume: rsl_rl baseline runs keep no mid-run checkpoint; start the run again")
     run_dir = run_dir or fresh_run_dir(cfg)
-    if (run_dir / "policy.pt").exists():
-        raise FileExistsError(f"{run_dir} already holds an rsl_rl run; choose another --run-dir")
+    refuse_existing_run(run_dir)
     _record_command(run_dir)
-    (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    write_config(cfg, run_dir)
     print(f"training {cfg.run.robot} in {cfg.run.mode} mode with rsl_rl's PPO (single MLP), preset "
           f"{cfg.preset!r}, {cfg.run.total_frames:,} frames on {cfg.run.num_worlds} worlds -> {run_dir}", flush=True)
     policy = rsl_rl_baseline.train(cfg, run_dir)
@@ -127,7 +138,7 @@ def _train(args: argparse.Namespace) -> int:
     _require_train_extra(args.command)
     from jaeger_marl.atomic import atomic_write
 
-    from .config import TrainConfig, load_config
+    from .config import load_config, read_config
     from .evaluate import markdown_table
     from .plots import learning_curve
 
@@ -141,7 +152,7 @@ def _train(args: argparse.Namespace) -> int:
         config_path = run_dir / "config.json"
         if not config_path.is_file():
             raise FileNotFoundError(f"--resume: no config.json in {run_dir}")
-        cfg = TrainConfig.from_dict(json.loads(config_path.read_text()))
+        cfg = read_config(config_path)
     else:
         chosen = {name: getattr(args, name) or default for name, default in TRAIN_DEFAULTS.items()}
         overrides = [f"run.robot={chosen['robot']}", f"run.mode={chosen['mode']}", *args.set]

@@ -6,10 +6,13 @@ from __future__ import annotations
 
 import ast
 import json
+import math
 import tomllib
 from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
+
+from jaeger_marl.atomic import atomic_write
 
 PRESETS_DIR = Path(__file__).with_name("presets")
 RECIPES_DIR = Path(__file__).with_name("recipes")
@@ -115,9 +118,31 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        if not isinstance(data, dict):
+            raise ValueError(f"a config is a table of settings, got {type(data).__name__} {data!r:.60}")
         cfg = cls()
         apply(cfg, data)
         return cfg
+
+
+def write_config(cfg: TrainConfig, run_dir: Path) -> Path:
+    """``run_dir/config.json``, written atomically: ``--resume`` and ``eval`` read it back."""
+    path = Path(run_dir) / "config.json"
+    with atomic_write(path) as f:
+        f.write(json.dumps(cfg.to_dict(), indent=2).encode())
+    return path
+
+
+def read_config(path: Path) -> TrainConfig:
+    """A run's ``config.json``, or an error naming the file."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not a readable config.json ({exc})") from None
+    try:
+        return TrainConfig.from_dict(data)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
 
 
 def _coerce(current: Any, value: Any, key: str) -> Any:
@@ -128,10 +153,17 @@ def _coerce(current: Any, value: Any, key: str) -> Any:
             return value.lower() in ("true", "1")
         return bool(value)
     if isinstance(current, (int, float)):
+        if isinstance(current, int) and isinstance(value, int) and not isinstance(value, bool):
+            return value  # exact, however large (a float would round a seed above 2**53)
         try:
-            return int(float(value)) if isinstance(current, int) else float(value)
-        except (TypeError, ValueError):
+            number = float(value)
+        except (TypeError, ValueError, OverflowError):
             raise ValueError(f"{key}: expected a number, got {value!r}") from None
+        if isinstance(current, int):
+            if not number.is_integer():  # 4.7 worlds, inf frames
+                raise ValueError(f"{key}: expected a whole number, got {value!r}")
+            return int(number)
+        return number
     if isinstance(current, tuple):
         seq = ast.literal_eval(value) if isinstance(value, str) else value
         if not isinstance(seq, (list, tuple)):
@@ -217,6 +249,10 @@ AT_LEAST_ONE = {"run": ("num_worlds", "total_frames", "checkpoint_every_frames",
                         "torch_threads"),
                 "ppo": ("frames_per_batch", "num_epochs", "num_minibatches"),
                 "model": ("embed_dim", "num_heads", "num_blocks", "memory_length", "hidden_size")}
+# Numbers that must be > 0, and ones in [0, 1] (discount and GAE lambda; 0 = one-step TD) or
+# [0, 1) (Adam's betas).
+POSITIVE = {"ppo": ("lr", "clip_epsilon", "max_grad_norm"), "model": ("init_std",), "run": ("eval_seconds",)}
+DISCOUNTS = ("gamma", "lmbda")
 
 
 def check(cfg: TrainConfig) -> None:
@@ -226,8 +262,25 @@ def check(cfg: TrainConfig) -> None:
             value = getattr(getattr(cfg, section), name)
             if value < 1:
                 raise ValueError(f"{section}.{name} must be >= 1, got {value}")
-    if not cfg.ppo.lr > 0:
-        raise ValueError(f"ppo.lr must be > 0, got {cfg.ppo.lr}")
+    for section in ("run", "model", "ppo", "curriculum"):
+        for f in fields(getattr(cfg, section)):
+            value = getattr(getattr(cfg, section), f.name)
+            numbers = value if isinstance(value, tuple) else (value,)
+            if any(isinstance(v, float) and not math.isfinite(v) for v in numbers):
+                raise ValueError(f"{section}.{f.name} must be a finite number, got {value}")
+    for section, names in POSITIVE.items():
+        for name in names:
+            value = getattr(getattr(cfg, section), name)
+            if not value > 0:
+                raise ValueError(f"{section}.{name} must be > 0, got {value}")
+    for name in DISCOUNTS:
+        if not 0 <= getattr(cfg.ppo, name) <= 1:
+            raise ValueError(f"ppo.{name} must be in [0, 1], got {getattr(cfg.ppo, name)}")
+    if len(cfg.ppo.betas) != 2 or not all(0 <= b < 1 for b in cfg.ppo.betas):
+        raise ValueError(f"ppo.betas must be two numbers in [0, 1), got {list(cfg.ppo.betas)}")
+    if cfg.ppo.frames_per_batch % cfg.run.num_worlds:  # every world steps equally often per batch
+        raise ValueError(f"ppo.frames_per_batch ({cfg.ppo.frames_per_batch}) must be a multiple of "
+                         f"run.num_worlds ({cfg.run.num_worlds})")
     if cfg.ppo.frames_per_batch % cfg.ppo.num_minibatches:  # torch.chunk would cut fewer, uneven ones
         raise ValueError(f"ppo.frames_per_batch ({cfg.ppo.frames_per_batch}) must be a multiple of "
                          f"ppo.num_minibatches ({cfg.ppo.num_minibatches})")

@@ -14,7 +14,6 @@ ordinary checkpoint (``jaeger-marl eval --mode root|pose`` evaluates it in eithe
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import torch
@@ -26,11 +25,11 @@ from torchrl.objectives import LossModule
 from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
 from . import checkpoint as ckpt
-from .config import TrainConfig
-from .hooks import MinibatchIterator, TorchThreads
+from .config import TrainConfig, write_config
+from .hooks import FiniteGuard, MinibatchIterator, TorchThreads
 from .policy import GROUPS, MEMORY, MEMORY_VALID, ActorCritic, build_policy
 from .run_logger import RunLogger
-from .trainer import make_env
+from .trainer import make_env, refuse_existing_run
 
 TEACHER = "teacher"
 MODES = ("root", "pose")
@@ -102,8 +101,7 @@ class DistillRun:
                              "modes: half the batch must be a multiple of half the worlds")
         self.dir = Path(run_dir)
         self.checkpoint_path = self.dir / "checkpoints" / "last.pt"
-        if self.checkpoint_path.exists():
-            raise FileExistsError(f"{self.dir} already holds a distilled student; choose another --run-dir")
+        refuse_existing_run(self.dir, resumable=False)
         threads = TorchThreads(self.cfg.run.torch_threads, self.cfg.run.update_threads)
         # Not the run's seed: the student has the root teacher's sizes, and with its seed too it
         # would start at that teacher's own initial weights.
@@ -138,7 +136,7 @@ class DistillRun:
         self.loss = TeacherImitation(self.student, self.teachers["root"])
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=lr)
         self.dir.mkdir(parents=True, exist_ok=True)  # only once every input has been checked
-        (self.dir / "config.json").write_text(json.dumps(self.cfg.to_dict(), indent=2))
+        write_config(self.cfg, self.dir)
         self.logger = RunLogger(self.dir)
         self.trainer = Trainer(collector=self.collector, total_frames=total_frames, frame_skip=1,
                                optim_steps_per_batch=self.cfg.ppo.num_minibatches, loss_module=self.loss,
@@ -149,6 +147,7 @@ class DistillRun:
                                num_epochs=self.cfg.ppo.num_epochs, save_trainer_interval=10**18)
         MinibatchIterator(self.cfg.ppo.num_minibatches, seed=self.cfg.run.seed).register(self.trainer)
         threads.register(self.trainer)
+        FiniteGuard(self.student.modules()).register(self.trainer)
 
     def train(self) -> Path:
         self.trainer.train()

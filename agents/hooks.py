@@ -12,6 +12,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.trainers import TrainerHookBase
 
+from jaeger_marl import TrainingDiverged
+
 from .mappo import shared_reward
 
 
@@ -23,6 +25,30 @@ class StatelessHook(TrainerHookBase):
 
     def load_state_dict(self, state_dict: dict) -> None:
         pass
+
+
+class FiniteGuard(StatelessHook):
+    """``post_steps``, registered before every hook that saves: stops the run as soon as an update
+    leaves a NaN or inf parameter, so no checkpoint ever holds one (the last one written stays the
+    last good one) and the next collection does not fail on NaN actions far from the cause."""
+
+    def __init__(self, modules: dict[str, torch.nn.Module]):
+        self.modules = modules
+        self.trainer = None
+
+    def __call__(self) -> None:
+        for name, module in self.modules.items():
+            for key, parameter in module.named_parameters():
+                if not torch.isfinite(parameter).all():
+                    raise TrainingDiverged(
+                        f"training diverged at {self.trainer.collected_frames:,} frames: the update left "
+                        f"non-finite values in {name} ({key}); nothing non-finite was saved, the last "
+                        "checkpoint is the last good one. A resume would diverge again at the same "
+                        "frame: start a new run with a lower ppo.lr or ppo.max_grad_norm")
+
+    def register(self, trainer, name: str = "finite_guard"):
+        self.trainer = trainer
+        trainer.register_op("post_steps", self)
 
 
 class TorchThreads(StatelessHook):

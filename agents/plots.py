@@ -7,6 +7,8 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Optional
 
+from jaeger_marl.atomic import atomic_path
+
 
 def read_metrics(path: str | Path) -> dict[str, tuple[list[int], list[float]]]:
     series: dict[str, tuple[list[int], list[float]]] = defaultdict(lambda: ([], []))
@@ -45,6 +47,7 @@ def learning_curve(metrics_csv: str | Path, out: str | Path, dt: float,
     fig.suptitle(title or Path(metrics_csv).parent.name)
     fig.tight_layout()
     out = Path(out)
-    fig.savefig(out, dpi=110)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     return out

@@ -26,7 +26,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from jaeger_marl import MissingExtra
 from jaeger_marl.atomic import atomic_write
 
-from .config import TrainConfig
+from .config import TrainConfig, check
 from .hooks import ReturnScale
 from .policy import SplitAction
 from .threads import torch_threads
@@ -111,6 +111,7 @@ def as_actor(policy: torch.nn.Module, robot) -> TensorDictSequential:
 
 def train(cfg: TrainConfig, run_dir: Path) -> Path:
     """Train for ``cfg.run.total_frames`` frames; writes ``run_dir/policy.pt`` (TorchScript)."""
+    check(cfg)
     torch.manual_seed(cfg.run.seed)
     with torch_threads(cfg.run.torch_threads):
         env = RslRlVecEnv(cfg)

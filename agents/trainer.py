@@ -8,7 +8,6 @@ resolved config), ``metrics.csv`` and TensorBoard events, ``checkpoints/last.pt`
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -21,10 +20,10 @@ from jaeger_marl.envs.torchrl_env import HumanoidWbcTorchEnv, PrimedEnv
 from jaeger_marl.task import TaskConfig, WbcTask
 
 from . import checkpoint as ckpt
-from .config import ModelConfig, TrainConfig
+from .config import ModelConfig, TrainConfig, check, write_config
 from .curriculum import BASE, Curriculum, StageStepper, check_curriculum, needs_base_companion
-from .hooks import (AdvantageHook, MinibatchIterator, ReturnScale, StatelessHook, TorchThreads,
-                    TrainingStats)
+from .hooks import (AdvantageHook, FiniteGuard, MinibatchIterator, ReturnScale, StatelessHook,
+                    TorchThreads, TrainingStats)
 from .run_logger import RunLogger
 from .mappo import GroupPPOLoss, make_gae
 from .policy import ActorCritic, build_policy, memory_specs
@@ -74,6 +73,17 @@ def fresh_run_dir(cfg: TrainConfig) -> Path:
     return candidate
 
 
+def refuse_existing_run(run_dir: Path, resumable: bool = True) -> None:
+    """A FileExistsError if ``run_dir`` holds a run of any recipe: a MAPPO checkpoint (a trained or
+    distilled one) or an rsl_rl policy (a new run would replace its config.json and eval.json).
+    ``resumable``: the message offers ``--resume``."""
+    if (Path(run_dir) / "checkpoints" / "last.pt").exists():
+        hint = f"continue it with --resume {run_dir} or choose" if resumable else "choose"
+        raise FileExistsError(f"{run_dir} already holds a run (checkpoints/last.pt); {hint} another --run-dir")
+    if (Path(run_dir) / "policy.pt").exists():
+        raise FileExistsError(f"{run_dir} already holds an rsl_rl run (policy.pt); choose another --run-dir")
+
+
 class Checkpointer(StatelessHook):
     """``post_steps``: save every ``every`` frames and after the last batch.
 
@@ -119,11 +129,9 @@ class MappoRun:
 
     def __init__(self, cfg: TrainConfig, run_dir: str | Path | None = None, progress_bar: bool = True,
                  resume: bool = False):
+        check(cfg)  # also a config built in code or read back for a resume
         self.cfg = cfg
         ppo = cfg.ppo
-        if ppo.frames_per_batch % cfg.run.num_worlds:
-            raise ValueError(f"ppo.frames_per_batch ({ppo.frames_per_batch}) must be a multiple of "
-                             f"run.num_worlds ({cfg.run.num_worlds})")
         # Bad settings fail before the run directory is touched.
         check_curriculum(cfg.curriculum)
         threads = TorchThreads(cfg.run.torch_threads, cfg.run.update_threads)
@@ -133,11 +141,11 @@ class MappoRun:
         saved = self._saved_state(resume)
         with_base = needs_base_companion(cfg.curriculum)
         self.env = make_env(cfg, companions={BASE: cfg.model} if with_base else None)
-        # Only now that the env could be built (motion library, task options): a failed start
-        # leaves no run directory behind.
-        self.dir.mkdir(parents=True, exist_ok=True)
-        (self.dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
         self.policy: ActorCritic = build_policy(self.env, cfg.model)
+        # Only now that the env and the networks could be built (motion library, task options,
+        # sizes): a failed start leaves no run directory behind.
+        self.dir.mkdir(parents=True, exist_ok=True)
+        write_config(cfg, self.dir)
         self.companions = {BASE: self.policy.frozen_copy(BASE, (self.policy.transformer,))} if with_base else {}
         for module in (*self.policy.modules().values(), *self.companions.values()):
             module.to(cfg.run.device)
@@ -174,6 +182,7 @@ class MappoRun:
             "advantage": AdvantageHook(make_gae(self.policy, ppo), scale),
             "minibatches": MinibatchIterator(ppo.num_minibatches, seed=cfg.run.seed),
             "training_stats": TrainingStats(self.env.base_env.reward_term_names),
+            "finite_guard": FiniteGuard(self.policy.modules()),  # before anything saves or acts
             "curriculum": curriculum,
             "checkpointer": Checkpointer(self, cfg.run.checkpoint_every_frames),
         }
@@ -187,9 +196,7 @@ class MappoRun:
     def _saved_state(self, resume: bool) -> dict | None:
         """The checkpoint to resume from, checked before anything in the run directory changes."""
         if not resume:
-            if self.checkpoint_path.exists():
-                raise FileExistsError(f"{self.dir} already holds a run ({self.checkpoint_path.name}); "
-                                      f"continue it with --resume {self.dir} or choose another --run-dir")
+            refuse_existing_run(self.dir)
             return None
         state = ckpt.load(self.checkpoint_path)
         # Settings added since the checkpoint was written take their defaults in both.

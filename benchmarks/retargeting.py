@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from jaeger_marl.atomic import atomic_write
+from jaeger_marl.atomic import atomic_path, atomic_write
 from jaeger_marl.motion.direct_copy import DirectCopy
 from jaeger_marl.motion.features import pose_features
 from jaeger_marl.motion.ik import TEACHER_SMOOTHNESS, IKConfig, KeypointModel, solve_ik
@@ -285,7 +285,8 @@ def plot(results: dict, path: Path) -> None:
             ax.set_xticklabels(labels, rotation=20, fontsize=8)
             ax.set_title(name)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
 
 
 def machine() -> str:

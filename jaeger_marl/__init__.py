@@ -12,6 +12,11 @@ class MissingExtra(ImportError):
     the pip command, and the command line reports it in one line."""
 
 
+class TrainingDiverged(RuntimeError):
+    """An update left non-finite parameters; the run stopped before saving or acting on them
+    (the command line reports it in one line)."""
+
+
 def parallel_env(*args, **kwargs):
     """Shortcut for :func:`jaeger_marl.envs.humanoid_wbc_v0.parallel_env`."""
     from .envs import humanoid_wbc_v0

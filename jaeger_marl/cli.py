@@ -6,7 +6,7 @@ import argparse
 import sys
 import time
 
-from . import MissingExtra
+from . import MissingExtra, TrainingDiverged
 from .cli_args import positive_float, positive_int
 
 
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, FileExistsError, MissingExtra) as exc:
+    except (ValueError, OSError, MissingExtra, TrainingDiverged) as exc:  # OSError: files, folders
         print(f"jaeger-marl: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # what was saved is whole: every file is written atomically

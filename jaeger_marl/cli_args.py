@@ -4,13 +4,15 @@ arguments are parsed, not after minutes of work whose results would then be lost
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import Callable, Optional
 
 
 def output_file(example: str, suffixes: Optional[tuple[str, ...]] = None) -> Callable[[str], Path]:
     """The type of an option naming a file to write: not a folder (``example`` is the file name
-    the message suggests in it) and, with ``suffixes``, one of those suffixes."""
+    the message suggests in it), in a folder that exists or can be made and is writable, and, with
+    ``suffixes``, one of those suffixes."""
     def parse(value: str) -> Path:
         path = Path(value)
         if path.is_dir():
@@ -18,6 +20,11 @@ def output_file(example: str, suffixes: Optional[tuple[str, ...]] = None) -> Cal
                                              f"e.g. {path / example}")
         if suffixes and path.suffix.lower() not in suffixes:
             raise argparse.ArgumentTypeError(f"{value}: expected a {' or '.join(suffixes)} file")
+        nearest = next(p for p in path.absolute().parents if p.exists())  # the root always exists
+        if not nearest.is_dir():
+            raise argparse.ArgumentTypeError(f"{value}: {nearest} is a file, not a folder")
+        if not os.access(nearest, os.W_OK | os.X_OK):
+            raise argparse.ArgumentTypeError(f"{value}: cannot write into {nearest}")
         return path
     return parse
 

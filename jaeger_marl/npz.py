@@ -24,6 +24,26 @@ class NpzFields:
             raise ValueError(f"{self._path}: field {name!r} cannot be read ({exc}); store it as "
                              f"a plain numeric or string array") from None
 
+    def names(self, field: str) -> tuple[str, ...]:
+        """A text field, flattened into names (bytes decoded)."""
+        return self._text(field, self[field])
+
+    def name(self, field: str) -> str:
+        """A text field holding exactly one name."""
+        array = self[field]
+        names = self._text(field, array)
+        if array.ndim != 0:
+            raise ValueError(f"{self._path}: {field} must be one name, got {list(names)[:4]}")
+        return names[0]
+
+    def _text(self, field: str, array: np.ndarray) -> tuple[str, ...]:
+        if array.dtype.kind not in "US":
+            raise ValueError(f"{self._path}: {field} must hold text, got dtype {array.dtype}")
+        try:
+            return tuple(v.decode() if isinstance(v, bytes) else v for v in array.reshape(-1).tolist())
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{self._path}: {field} is not UTF-8 text ({exc})") from None
+
 
 @contextmanager
 def open_npz(path: str | Path, what: str, required: Sequence[str] = ()) -> Iterator[NpzFields]:

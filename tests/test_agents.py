@@ -365,6 +365,16 @@ def test_wrong_config_key_is_named():
         load_config("quick", ["run.num_worlds=many"])
 
 
+def test_legitimate_edge_values_are_kept():
+    assert load_config("quick", ["ppo.lmbda=0", "ppo.gamma=1"]).ppo.lmbda == 0.0  # one-step TD advantages
+    seed = 2**53 + 1  # a float would round it
+    assert TrainConfig.from_dict({"run": {"seed": seed}}).run.seed == seed
+    with pytest.raises(ValueError, match="run.seed: expected a whole number, got '1e400'"):  # inf
+        TrainConfig.from_dict({"run": {"seed": "1e400"}})
+    with pytest.raises(ValueError, match="ppo.lr: expected a number"):  # no float that large
+        TrainConfig.from_dict({"ppo": {"lr": 10**400}})
+
+
 def test_cli_reports_bad_config(capsys):
     from jaeger_marl.cli import main
 
@@ -380,6 +390,13 @@ def test_cli_reports_bad_config(capsys):
     ("task.bogus=1", "task: unknown task option(s) ['bogus']"),
     ("task.gait_period=0", "gait_period must be > 0"),
     ("task.motion_library='missing.npz'", "motion library not found"),
+    ("run.num_worlds=4.7", "run.num_worlds: expected a whole number, got '4.7'"),
+    ("run.total_frames=inf", "run.total_frames: expected a whole number, got 'inf'"),
+    ("ppo.gamma=2", "ppo.gamma must be in [0, 1], got 2.0"),
+    ("run.num_worlds=5", "ppo.frames_per_batch (1536) must be a multiple of run.num_worlds (5)"),
+    ("ppo.max_grad_norm=nan", "ppo.max_grad_norm must be a finite number, got nan"),
+    ("model.init_std=0", "model.init_std must be > 0, got 0.0"),
+    ("ppo.betas=[0.9,1.0]", "ppo.betas must be two numbers in [0, 1), got [0.9, 1.0]"),
 ])
 def test_a_failed_start_is_one_line_and_leaves_no_run_directory(tmp_path, monkeypatch, capsys, setting, message):
     from jaeger_marl.cli import main
@@ -395,6 +412,73 @@ def test_resume_refuses_other_options_and_names_config_changes(tmp_path, capsys)
 
     assert main(["train", "--resume", str(tmp_path), "--set", "run.total_frames=100", "--preset", "cpu"]) == 2
     assert "it takes no --preset, --set" in capsys.readouterr().err
+    for broken in ('{"run": {"num_worl', "[1]"):  # a truncated file, and JSON that is not a table
+        (tmp_path / "config.json").write_text(broken)
+        assert main(["train", "--resume", str(tmp_path)]) == 2
+        assert capsys.readouterr().err.startswith(f"jaeger-marl: error: {tmp_path / 'config.json'}: ")
+
+
+def test_a_diverging_update_stops_the_run_and_never_reaches_a_checkpoint(tmp_path):
+    from jaeger_marl import TrainingDiverged
+
+    run = MappoRun(tiny_config("run.total_frames=640", "run.checkpoint_every_frames=64"), tmp_path / "run",
+                   progress_bar=False)
+    critic = run.policy.critic
+    # from the fourth batch on, a NaN loss term: its gradients make every parameter NaN
+    run.stepper.aux["poison"] = lambda batch: (float("nan") if run.trainer.collected_frames >= 256 else 0.0) * \
+        sum(p.sum() for p in critic.parameters())
+    with pytest.raises(TrainingDiverged, match="training diverged at 256 frames: .* non-finite values in upper"):
+        run.train()
+    run.close()
+    saved = torch.load(run.checkpoint_path, weights_only=False)
+    assert saved["trainer"]["collected_frames"] == 192  # the last good one is kept
+    assert all(v.isfinite().all() for m in saved["modules"].values() for v in m.values() if v.is_floating_point())
+
+
+def test_a_checkpoint_that_does_not_fit_its_config_or_is_not_finite_is_refused(tmp_path):
+    from jaeger_marl.agents.cli import load_policy
+
+    run = MappoRun(tiny_config("run.total_frames=64"), tmp_path / "run", progress_bar=False)
+    run.train()
+    run.close()
+    good = torch.load(run.checkpoint_path, weights_only=False)
+
+    def broken(name, change):
+        state = {**good, "config": json.loads(json.dumps(good["config"])),
+                 "modules": {k: dict(v) for k, v in good["modules"].items()}}
+        change(state)
+        torch.save(state, tmp_path / name)
+        return tmp_path / name
+
+    other_sizes = broken("sizes.pt", lambda s: s["config"]["model"].update(upper_hidden=[16, 16]))
+    with pytest.raises(ValueError, match=r"sizes.pt: the 'upper' weights do not fit the checkpoint's own "
+                                         r"config \(RuntimeError: Error\(s\) in loading state_dict"):
+        load_policy(other_sizes)
+    key = next(iter(good["modules"]["lower"]))
+    diverged = broken("nan.pt", lambda s: s["modules"]["lower"].update({key: torch.full_like(
+        good["modules"]["lower"][key], float("nan"))}))
+    with pytest.raises(ValueError, match="nan.pt: the 'lower' weights hold NaN or inf"):
+        load_policy(diverged)
+    with pytest.raises(ValueError, match="text.pt: its config: a config is a table of settings, got str"):
+        load_policy(broken("text.pt", lambda s: s.update(config="x")))
+
+
+def test_a_run_never_lands_in_another_recipes_run(tmp_path, capsys):
+    from jaeger_marl.cli import main
+
+    rsl = tmp_path / "rsl"
+    rsl.mkdir()
+    (rsl / "policy.pt").write_bytes(b"an rsl_rl run's policy")
+    (rsl / "config.json").write_text("{}")
+    with pytest.raises(FileExistsError, match=r"already holds an rsl_rl run \(policy.pt\)"):
+        MappoRun(tiny_config("run.total_frames=64"), rsl, progress_bar=False)
+    mappo = tmp_path / "mappo"
+    (mappo / "checkpoints").mkdir(parents=True)
+    (mappo / "checkpoints" / "last.pt").write_bytes(b"a checkpoint")
+    (mappo / "config.json").write_text("{}")
+    assert main(["train", "--recipe", "rsl_rl", "--run-dir", str(mappo), "--set", "run.total_frames=64"]) == 2
+    assert "already holds a run (checkpoints/last.pt)" in capsys.readouterr().err
+    assert (rsl / "config.json").read_text() == (mappo / "config.json").read_text() == "{}"
 
 
 def test_relative_motion_library_is_stored_absolute(tmp_path, monkeypatch):
@@ -564,9 +648,12 @@ def test_cli_train_eval_play_export(tmp_path, capsys, monkeypatch):
         main(["export", ckpt, "--out", str(tmp_path / "policy.txt")])  # eval reads only .onnx
     with pytest.raises(SystemExit):
         main(["play", ckpt, "--width", "0"])
+    with pytest.raises(SystemExit):  # a file where the folder would be: found before the rendering
+        main(["play", ckpt, "--video", str(video / "clip.mp4")])
     err = capsys.readouterr().err
     assert f"--json: {tmp_path} is a folder" in err and "policy.txt: expected a .onnx file" in err
     assert "--width: expected a number >= 1" in err
+    assert f"--video: {video / 'clip.mp4'}: {video} is a file, not a folder" in err
     onnx_path = tmp_path / "deploy" / "policy.onnx"
     assert main(["export", ckpt, "--out", str(onnx_path)]) == 0
     assert "onnxruntime's actions match torch's" in capsys.readouterr().out

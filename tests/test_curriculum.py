@@ -321,3 +321,8 @@ def test_distillation_checks_the_teachers_modes(teachers, tmp_path):
     with pytest.raises(ValueError, match="--root: .* trained in 'pose' mode"):
         DistillRun({"root": teachers["pose"], "pose": teachers["pose"]}, tmp_path / "s", total_frames=64)
     assert not (tmp_path / "s").exists()  # nothing written for a refused run
+    rsl = tmp_path / "rsl"  # a run of another recipe is not distilled into either
+    rsl.mkdir()
+    (rsl / "policy.pt").write_bytes(b"an rsl_rl run's policy")
+    with pytest.raises(FileExistsError, match=r"already holds an rsl_rl run \(policy.pt\)"):
+        DistillRun(teachers, rsl, total_frames=64)

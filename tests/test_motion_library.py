@@ -151,6 +151,7 @@ def test_wrong_shape_named(tmp_path, h1_library, field, bad):
     ("dof_pos", lambda a: a.astype(complex), "real numbers"),               # the imaginary part dropped
     ("fps", lambda a: np.array([str(v) for v in np.atleast_1d(a)]), "real numbers"),
     ("robot", lambda a: np.array(["h1", "h1"]), "one name"),
+    ("joint_names", lambda a: np.arange(len(a)), "must hold text"),
 ])
 def test_wrong_kind_of_value_named(tmp_path, h1_library, field, bad, match):
     fields = raw_fields(h1_library)
@@ -158,6 +159,12 @@ def test_wrong_kind_of_value_named(tmp_path, h1_library, field, bad, match):
     path = write(tmp_path / "lib.npz", **fields)
     with pytest.raises(ValueError, match=f"lib.npz: {field} .*{match}"):
         MotionLibrary.load(path)
+
+
+def test_a_rate_no_capture_has_is_refused(tmp_path, h1_library):
+    fields = {**raw_fields(h1_library), "fps": np.full_like(h1_library.fps, 1e300)}  # velocities: inf
+    with pytest.raises(ValueError, match=r"lib.npz: clip .*fps must be positive and at most 10000, got 1e\+300"):
+        MotionLibrary.load(write(tmp_path / "lib.npz", **fields))
 
 
 def test_nan_in_dof_pos_named(tmp_path, h1_library):
@@ -293,8 +300,17 @@ def test_env_uses_a_saved_library(tmp_path):
 def test_library_for_the_wrong_robot_rejected(tmp_path):
     path = tmp_path / "h1_2.npz"
     procedural_library(get_robot("h1_2"), 2, duration=1.0).save(path)
-    with pytest.raises(ValueError, match="h1_2"):
+    with pytest.raises(ValueError, match=f"{path}: motion library is for robot 'h1_2'"):
         humanoid_wbc_v0.parallel_env("h1", mode="pose", motion_library=str(path))
+
+
+def test_names_stored_as_bytes_read_as_text(tmp_path, h1_library):
+    fields = raw_fields(h1_library)
+    for key in ("robot", "joint_names", "clip_names"):
+        fields[key] = np.char.encode(fields[key])
+    back = MotionLibrary.load(write(tmp_path / "bytes.npz", **fields))
+    assert (back.robot, back.joint_names, back.names) == (h1_library.robot, h1_library.joint_names,
+                                                          h1_library.names)
 
 
 def test_library_naming_another_robot_rejected_even_with_matching_joints():
@@ -302,7 +318,19 @@ def test_library_naming_another_robot_rejected_even_with_matching_joints():
     lib = procedural_library(get_robot("h1"), 2, duration=1.0)
     renamed = MotionLibrary("h1_2", lib.joint_names, lib.clips)
     with pytest.raises(ValueError, match="is for robot 'h1_2', not 'h1'"):
-        renamed.check_robot("h1", get_robot("h1").joint_names)
+        renamed.check_robot(get_robot("h1"))
+
+
+def test_a_library_beyond_the_joint_ranges_is_refused():
+    robot = get_robot("h1")
+    lib = procedural_library(robot, 3, duration=1.0)
+    knee = robot.joint_names.index("left_knee")
+    far = [dataclasses.replace(c, dof_pos=c.dof_pos.copy()) for c in lib.clips]
+    far[1].dof_pos[7, knee] = robot.joint_range[knee, 1] + 0.5
+    with pytest.raises(ValueError, match=f"clip {lib.names[1]!r} puts left_knee at .* by more than 0.2 rad"):
+        MotionLibrary("h1", lib.joint_names, far).check_robot(robot)
+    far[1].dof_pos[7, knee] = robot.joint_range[knee, 1] + 0.1  # another model's limits: accepted
+    MotionLibrary("h1", lib.joint_names, far).check_robot(robot)
 
 
 def test_missing_library_path_rejected(tmp_path):

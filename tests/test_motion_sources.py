@@ -42,6 +42,15 @@ def test_human_motion_rejects_bad_arrays():
         HumanMotion("x", 30, np.zeros((3, 1, 3)), ("Hips",))
     with pytest.raises(ValueError, match="fps"):
         HumanMotion("x", 0, np.zeros((3, 1, 3)), ("Pelvis",))
+    with pytest.raises(ValueError, match="fps must be a positive number up to 10000, got 1000000000.0"):
+        HumanMotion("x", 1e9, np.zeros((3, 1, 3)), ("Pelvis",))  # resampling would smooth over 3e7 taps
+
+
+def test_a_clip_shorter_than_two_output_frames_says_so_before_any_work():
+    motion = HumanMotion("blink", 1e4, np.zeros((100, 1, 3)), ("Pelvis",), source="blink.npz")
+    with pytest.raises(ValueError, match=r"blink.npz: 100 frames at 10000 fps last 0.0099 s, less than two "
+                                         r"frames at 50 fps"):
+        resample(motion)
 
 
 # --------------------------------------------------------------------------------- joint npz
@@ -298,6 +307,21 @@ def test_climb_loader_rejects_other_arrays(tmp_path):
     np.save(path, np.zeros((10, 53, 3), np.int32))
     with pytest.raises(ValueError, match="int32"):
         load_motion(path)
+
+
+def test_joint_npz_fps_may_be_stored_as_a_one_element_array(tmp_path):
+    path = tmp_path / "clip.npz"
+    np.savez(path, positions=np.zeros((5, 1, 3)), fps=np.array([30.0]), joint_names=np.array(["Pelvis"]))
+    assert load_joint_npz(path).fps == 30.0
+
+
+def test_a_broken_cached_wheel_is_deleted_with_a_clear_error(tmp_path):
+    wheel = tmp_path / "wheel" / "holosoma_retargeting-0.1.0-py3-none-any.whl"
+    wheel.parent.mkdir()
+    wheel.write_text("a download cut short")
+    with pytest.raises(RuntimeError, match="is not a whole holosoma-retargeting==0.1.0 wheel .*fetch again"):
+        fetch_omomo(tmp_path)
+    assert not wheel.exists()
 
 
 def test_omomo_loader_rejects_other_tensors(tmp_path):

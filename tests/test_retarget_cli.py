@@ -96,6 +96,12 @@ def test_retarget_errors_exit_2_without_writing(tmp_path, capsys):
     mapping.write_text('{"Hips": "Pelvis"}')
     assert main(["retarget", str(clip), "--mapping", str(mapping), "--out", str(out)]) == 2
     assert "clip.npy: a joint mapping applies to" in capsys.readouterr().err
+    from jaeger_marl.motion.mlp import default_weights_path
+
+    other = default_weights_path("h1_2")  # the weights of another robot name their file
+    assert main(["retarget", "--procedural", "1", "--robot", "h1", "--method", "mlp", "--weights", str(other),
+                 "--out", str(out)]) == 2
+    assert f"{other}: MLP weights are for robot 'h1_2'" in capsys.readouterr().err
     assert not out.exists()
 
 

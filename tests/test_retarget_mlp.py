@@ -86,6 +86,13 @@ def test_load_errors_name_file_and_field(tmp_path, tiny):
     np.savez(tmp_path / "shape.npz", **fields)
     with pytest.raises(ValueError, match=r"shape\.npz.*outputs"):
         MLPRetargeter.load(tmp_path / "shape.npz")
+    for name, change, match in (("flat.npz", lambda f: f["w0"].reshape(-1), r"flat\.npz.*\(matrix, bias vector\)"),
+                                ("text.npz", lambda f: f["w0"].astype(str), r"text\.npz.*real numbers")):
+        fields = dict(np.load(path))
+        fields["w0"] = change(fields)
+        np.savez(tmp_path / name, **fields)
+        with pytest.raises(ValueError, match=match):
+            MLPRetargeter.load(tmp_path / name)
     with pytest.raises(FileNotFoundError):
         MLPRetargeter.load(tmp_path / "absent.npz")
 

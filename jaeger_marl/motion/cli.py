@@ -116,7 +116,10 @@ def _retarget(args: argparse.Namespace) -> int:
         from .direct_copy import DirectCopy
 
         method = DirectCopy(robot)
-    retargeter = Retargeter(robot, method)
+    try:
+        retargeter = Retargeter(robot, method)
+    except ValueError as exc:  # the method's robot (the weights' names their file)
+        raise ValueError(f"{args.weights}: {exc}" if args.weights else str(exc)) from None
     start = time.perf_counter()
     clips, frames_in = [], 0
     for motion in _progress(motions, "retarget", "clip"):

@@ -7,6 +7,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..task.motion_library import MAX_FPS
 from .skeleton import SMPL_JOINTS
 
 
@@ -46,8 +47,8 @@ class HumanMotion:
         if len(set(names)) != len(names):
             raise ValueError(f"{where}: joint_names has duplicates")
         fps = float(self.fps)
-        if not (np.isfinite(fps) and fps > 0):
-            raise ValueError(f"{where}: fps must be a positive number, got {self.fps!r}")
+        if not 0 < fps <= MAX_FPS:
+            raise ValueError(f"{where}: fps must be a positive number up to {MAX_FPS:g}, got {self.fps!r}")
         pos.setflags(write=False)
         object.__setattr__(self, "positions", pos)
         object.__setattr__(self, "joint_names", names)

@@ -63,6 +63,13 @@ class MLPRetargeter:
     def __post_init__(self):
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
+        arrays = (*self.weights, self.in_mean, self.in_std, self.out_mean, self.out_std,
+                  self.joint_lower, self.joint_upper)
+        if any(np.asarray(a).dtype.kind not in "fiu" for a in arrays):
+            raise ValueError("MLP weights, normalisation and joint limits must be real numbers")
+        if [np.ndim(a) for a in self.weights] != [2, 1, 2, 1, 2, 1]:
+            raise ValueError(f"MLP layers must be (matrix, bias vector) pairs, got shapes "
+                             f"{[np.shape(a) for a in self.weights]}")
         w0, b0, w1, b1, w2, b2 = self.weights
         n_in, n_out = 3 * (len(self.keypoint_names) - 1), len(self.joint_names) + ROOT_DIM
         if len(w2) == n_out + OFFSET_DIM:
@@ -76,8 +83,6 @@ class MLPRetargeter:
         if not shapes_ok:
             raise ValueError(f"MLP weights do not fit {n_in} inputs / {n_out} outputs "
                              f"(layers {[w.shape for w in self.weights]})")
-        arrays = (*self.weights, self.in_mean, self.in_std, self.out_mean, self.out_std,
-                  self.joint_lower, self.joint_upper)
         if (not all(np.isfinite(a).all() for a in arrays) or (self.in_std <= 0).any()
                 or (self.out_std <= 0).any() or (self.joint_lower > self.joint_upper).any()):
             raise ValueError("MLP weights, normalisation or joint limits contain NaN/inf, a "
@@ -157,12 +162,12 @@ class MLPRetargeter:
         path = Path(path)
         fields = ("robot", "joint_names", "keypoint_names", "activation", "info") + _ARRAYS
         with open_npz(path, "MLP weights file", fields) as data:
-            d = {k: data[k] for k in fields}
+            d = {k: data[k] for k in _ARRAYS}
+            robot, activation, info = data.name("robot"), data.name("activation"), data.name("info")
+            joint_names, keypoint_names = data.names("joint_names"), data.names("keypoint_names")
         try:
-            return cls(str(d["robot"]), tuple(str(n) for n in d["joint_names"]),
-                       tuple(str(n) for n in d["keypoint_names"]), str(d["activation"]),
-                       tuple(d[k] for k in _ARRAYS[:6]), *(d[k] for k in _ARRAYS[6:]),
-                       info=json.loads(str(d["info"])))
+            return cls(robot, joint_names, keypoint_names, activation, tuple(d[k] for k in _ARRAYS[:6]),
+                       *(d[k] for k in _ARRAYS[6:]), info=json.loads(info))
         except (ValueError, json.JSONDecodeError) as exc:
             raise ValueError(f"{path}: {exc}") from exc
 

@@ -54,9 +54,13 @@ def resample(motion: HumanMotion, fps: float = TARGET_FPS) -> HumanMotion:
         raise ValueError(f"fps must be positive, got {fps}")
     if abs(motion.fps - fps) < 1e-9:
         return motion
+    frames = resampled_length(motion.num_frames, motion.fps, fps)
+    if frames < 2:  # before the smoothing, whose kernel grows with the rate
+        raise ValueError(f"{motion.source or motion.name}: {motion.num_frames} frames at {motion.fps:g} fps "
+                         f"last {(motion.num_frames - 1) / motion.fps:.3g} s, less than two frames at {fps:g} fps")
     ratio = motion.fps / fps
     src = gaussian_smooth(motion.positions, smoothing_sigma(motion.fps, fps))
-    f = np.arange(resampled_length(motion.num_frames, motion.fps, fps)) * ratio
+    f = np.arange(frames) * ratio
     i0 = np.minimum(np.floor(f).astype(np.int64), motion.num_frames - 1)
     i1 = np.minimum(i0 + 1, motion.num_frames - 1)
     w = (f - i0)[:, None, None]

@@ -76,8 +76,9 @@ class WbcTask:
         self.sim = BatchSim(self.robot, n, nthread=cfg.nthread, randomization=cfg.randomization,
                             terrain=cfg.terrain, terrain_seed=cfg.terrain_seed)
         self.seed(seed)  # as a front-end's reset(seed=...) or set_seed(...) would: the same streams
+        if library is not None:
+            library.check_robot(self.robot)
         self.library = library or self._load_library()
-        self.library.check_robot(self.robot.name, self.robot.joint_names)
         self._soles = SoleKinematics(self.robot)
         self.ref_sole_height = self._soles.heights(self.library.root_pos, self.library.root_quat,
                                                    self.library.dof_pos)
@@ -183,6 +184,10 @@ class WbcTask:
         cfg = self.config
         if cfg.motion_library is not None:
             library = MotionLibrary.load(cfg.motion_library)
+            try:
+                library.check_robot(self.robot)
+            except ValueError as exc:
+                raise ValueError(f"{cfg.motion_library}: {exc}") from None
         elif self.robot.name in ("h1", "h1_2"):
             library = _default_library(self.robot.name, cfg.procedural_clips)
         else:

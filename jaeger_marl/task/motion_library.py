@@ -26,8 +26,15 @@ import numpy as np
 from ..atomic import atomic_write
 from ..math import quat_to_rpy
 from ..npz import open_npz
+from ..robots.robot import Robot
 
 REQUIRED = ("robot", "joint_names", "clip_names", "clip_lengths", "fps", "dof_pos", "root_pos", "root_quat")
+# Motion rates above this are not capture rates (mocap runs at up to a few kHz); a rate of, say,
+# 1e300 would turn finite-difference velocities into inf, and a resampler's kernel into all memory.
+MAX_FPS = 10_000.0
+# How far (rad) a clip's joint angle may lie beyond the robot's range: other retargeters' limits
+# (a URDF's, say) differ from the model's a little.
+RANGE_TOLERANCE = 0.2
 PIECE_MARK = "#"  # curation cuts a motion into pieces named <motion>#0, <motion>#1, ...
 
 
@@ -62,8 +69,8 @@ class Clip:
                 raise ValueError(f"clip {self.name!r}: {field} contains NaN or inf")
         if t < 2:
             raise ValueError(f"clip {self.name!r}: needs at least 2 frames, has {t}")
-        if not (np.isfinite(self.fps) and self.fps > 0):
-            raise ValueError(f"clip {self.name!r}: fps must be positive, got {self.fps}")
+        if not 0 < self.fps <= MAX_FPS:
+            raise ValueError(f"clip {self.name!r}: fps must be positive and at most {MAX_FPS:g}, got {self.fps}")
         norms = np.linalg.norm(self.root_quat, axis=1)
         if np.abs(norms - 1.0).max() > 1e-3:
             raise ValueError(f"clip {self.name!r}: root_quat rows are not unit quaternions")
@@ -155,18 +162,17 @@ class MotionLibrary:
     def load(cls, path: str | Path) -> "MotionLibrary":
         """Read a library file, checking every field; errors name the file and the field."""
         path = Path(path)
+        numbers = ("clip_lengths", "fps", "dof_pos", "root_pos", "root_quat")
         with open_npz(path, "motion library", REQUIRED) as data:
-            fields = {k: data[k] for k in REQUIRED}
-        for key in ("clip_lengths", "fps", "dof_pos", "root_pos", "root_quat"):
+            fields = {k: data[k] for k in numbers}
+            robot, joint_names, names = data.name("robot"), data.names("joint_names"), data.names("clip_names")
+        for key in numbers:
             if fields[key].dtype.kind not in "iuf":  # not complex, text or objects
                 raise ValueError(f"{path}: {key} must hold real numbers, got dtype {fields[key].dtype}")
-        if fields["robot"].ndim != 0 or fields["robot"].dtype.kind not in "US":
-            raise ValueError(f"{path}: robot must be one name, got {fields['robot']!r}")
         lengths = fields["clip_lengths"].reshape(-1)
         if not np.array_equal(lengths, np.round(lengths)):
             raise ValueError(f"{path}: clip_lengths must be whole numbers of frames, got {lengths}")
         lengths = lengths.astype(np.int64)
-        names = [str(n) for n in fields["clip_names"].reshape(-1)]
         fps = fields["fps"].astype(np.float64).reshape(-1)
         if fps.size not in (1, lengths.size):
             raise ValueError(f"{path}: fps has {fps.size} entries; give one, or one per clip ({lengths.size})")
@@ -184,17 +190,27 @@ class MotionLibrary:
                           *(fields[key][bounds[k]:bounds[k + 1]].astype(np.float64)
                             for key in ("dof_pos", "root_pos", "root_quat")))
                      for k in range(len(lengths))]
-            return cls(str(fields["robot"]), [str(n) for n in fields["joint_names"]], clips)
+            return cls(robot, joint_names, clips)
         except ValueError as exc:
             raise ValueError(f"{path}: {exc}") from exc
 
-    def check_robot(self, robot_name: str, joint_names: Sequence[str]) -> None:
-        """Raise if this library was made for a different robot or joint order."""
-        if self.robot != robot_name:
-            raise ValueError(f"motion library is for robot {self.robot!r}, not {robot_name!r}")
-        if tuple(joint_names) != self.joint_names:
-            raise ValueError(f"motion library for {robot_name!r} lists the joints "
-                             f"{list(self.joint_names)}, not the robot's {list(joint_names)}")
+    def check_robot(self, robot: Robot) -> None:
+        """Raise if this library was made for a different robot or joint order, or holds joint
+        angles its robot cannot reach (beyond ``RANGE_TOLERANCE``): tracking them would throw
+        the robot against its limits in every episode."""
+        if self.robot != robot.name:
+            raise ValueError(f"motion library is for robot {self.robot!r}, not {robot.name!r}")
+        if tuple(robot.joint_names) != self.joint_names:
+            raise ValueError(f"motion library for {robot.name!r} lists the joints "
+                             f"{list(self.joint_names)}, not the robot's {list(robot.joint_names)}")
+        low, high = robot.joint_range.T
+        beyond = np.maximum(low - self.dof_pos, self.dof_pos - high)  # [frames, joints], > 0 outside
+        frame, joint = np.unravel_index(np.argmax(beyond), beyond.shape)
+        if beyond[frame, joint] > RANGE_TOLERANCE:
+            clip = int(np.searchsorted(self.start, frame, side="right")) - 1
+            raise ValueError(f"motion library: clip {self.names[clip]!r} puts {self.joint_names[joint]} at "
+                             f"{self.dof_pos[frame, joint]:.3g} rad, outside its range [{low[joint]:.3g}, "
+                             f"{high[joint]:.3g}] by more than {RANGE_TOLERANCE} rad")
 
     def split(self, holdout_fraction: float, seed: int = 0) -> tuple["MotionLibrary", "MotionLibrary"]:
         """(train, evaluation) libraries with a seeded, disjoint split of the source motions: the

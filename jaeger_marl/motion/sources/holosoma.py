@@ -20,6 +20,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -133,12 +134,20 @@ def _fetch(cache: Path, version: str) -> dict[str, list[Path]]:
         if proc.returncode != 0 or not wheels:
             raise RuntimeError(f"pip download {PACKAGE}=={version} failed (exit {proc.returncode}):\n"
                                f"{proc.stdout}\n{proc.stderr}")
-    with zipfile.ZipFile(wheels[-1]) as wheel:
-        for target in targets:
-            target.parent.mkdir(parents=True, exist_ok=True)
-            tmp = target.with_suffix(".part")
-            tmp.write_bytes(wheel.read(_wheel_path(target.name)))
-            tmp.replace(target)
+    try:
+        with zipfile.ZipFile(wheels[-1]) as wheel:
+            for target in targets:
+                target.parent.mkdir(parents=True, exist_ok=True)
+                tmp = target.with_suffix(".part")
+                try:
+                    tmp.write_bytes(wheel.read(_wheel_path(target.name)))
+                    tmp.replace(target)
+                finally:
+                    tmp.unlink(missing_ok=True)
+    except (zipfile.BadZipFile, KeyError, zlib.error, EOFError) as exc:  # cut off, or not that wheel
+        wheels[-1].unlink()
+        raise RuntimeError(f"{wheels[-1]} is not a whole {PACKAGE}=={version} wheel ({exc}); deleted it, "
+                           "fetch again to download it anew") from None
     for w in wheels:
         w.unlink()
     return out

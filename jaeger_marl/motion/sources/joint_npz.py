@@ -28,7 +28,8 @@ def load_joint_npz(path: str | Path, mapping: Mapping[str, str] | None = None) -
         raise ValueError(f"{path}: field 'fps' must be one number, got {fps!r}")
     if names.ndim != 1:
         raise ValueError(f"{path}: field 'joint_names' must be 1-D, got shape {names.shape}")
-    return canonical_motion(path.stem, float(fps), positions, names.tolist(), str(path), mapping)
+    return canonical_motion(path.stem, float(np.reshape(fps, -1)[0]), positions, names.tolist(), str(path),
+                            mapping)
 
 
 def save_joint_npz(motion: HumanMotion, path: str | Path) -> None:
