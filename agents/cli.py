@@ -32,15 +32,11 @@ def load_actor_critic(checkpoint_path: str | Path):
     """(config, the networks with the checkpoint's weights, each group's observation width) of
     a MAPPO or distillation checkpoint."""
     from . import checkpoint as ckpt
-    from .config import TrainConfig
     from .policy import build_policy
     from .trainer import make_env
 
     state = ckpt.load(checkpoint_path)
-    try:
-        cfg = TrainConfig.from_dict(state["config"])
-    except ValueError as exc:
-        raise ValueError(f"{checkpoint_path}: its config: {exc}") from None
+    cfg = ckpt.saved_config(state, checkpoint_path)
     env = make_env(cfg, num_worlds=1)
     policy = build_policy(env, cfg.model)
     widths = {g: env.observation_spec[g, "observation"].shape[-1] for g in ("upper", "lower")}
@@ -52,9 +48,7 @@ def load_actor_critic(checkpoint_path: str | Path):
             detail = " ".join(str(exc).split())[:300]
             raise ValueError(f"{checkpoint_path}: the {name!r} weights do not fit the checkpoint's own "
                              f"config ({type(exc).__name__}: {detail})") from None
-        if not all(parameter.isfinite().all() for parameter in module.parameters()):
-            raise ValueError(f"{checkpoint_path}: the {name!r} weights hold NaN or inf (saved by a run "
-                             "that diverged); nothing to act with")
+        ckpt.refuse_non_finite(module, f"{checkpoint_path}: the {name!r} weights")
     return cfg, policy, widths
 
 
@@ -123,11 +117,16 @@ def _train_rsl_rl(cfg, run_dir: Path | None, resume: bool):
         raise ValueError("--resume: rsl_rl baseline runs keep no mid-run checkpoint; start the run again")
     run_dir = run_dir or fresh_run_dir(cfg)
     refuse_existing_run(run_dir)
-    _record_command(run_dir)
-    write_config(cfg, run_dir)
-    print(f"training {cfg.run.robot} in {cfg.run.mode} mode with rsl_rl's PPO (single MLP), preset "
-          f"{cfg.preset!r}, {cfg.run.total_frames:,} frames on {cfg.run.num_worlds} worlds -> {run_dir}", flush=True)
-    policy = rsl_rl_baseline.train(cfg, run_dir)
+    env = rsl_rl_baseline.RslRlVecEnv(cfg)  # first: a start that fails here leaves no run directory
+    try:
+        _record_command(run_dir)
+        write_config(cfg, run_dir)
+        print(f"training {cfg.run.robot} in {cfg.run.mode} mode with rsl_rl's PPO (single MLP), preset "
+              f"{cfg.preset!r}, {cfg.run.total_frames:,} frames on {cfg.run.num_worlds} worlds -> {run_dir}",
+              flush=True)
+        policy = rsl_rl_baseline.train(cfg, env, run_dir)
+    finally:
+        env.close()
     return run_dir, load_policy(policy)[1], {"policy": policy}
 
 

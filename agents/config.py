@@ -122,7 +122,15 @@ class TrainConfig:
             raise ValueError(f"a config is a table of settings, got {type(data).__name__} {data!r:.60}")
         cfg = cls()
         apply(cfg, data)
+        _check_mode_tasks(cfg)
         return cfg
+
+
+def _check_mode_tasks(cfg: TrainConfig) -> None:
+    """``mode_tasks`` is a table of tables, which ``apply``'s merge of a dict field cannot see."""
+    for mode, task in cfg.mode_tasks.items():
+        if not isinstance(task, dict):
+            raise ValueError(f"mode_tasks.{mode}: expected a table of task settings, got {task!r}")
 
 
 def write_config(cfg: TrainConfig, run_dir: Path) -> Path:
@@ -153,8 +161,11 @@ def _coerce(current: Any, value: Any, key: str) -> Any:
             return value.lower() in ("true", "1")
         return bool(value)
     if isinstance(current, (int, float)):
-        if isinstance(current, int) and isinstance(value, int) and not isinstance(value, bool):
-            return value  # exact, however large (a float would round a seed above 2**53)
+        if isinstance(current, int):  # exact, however large (a float would round a seed above 2**53)
+            if isinstance(value, int) and not isinstance(value, bool):
+                return value
+            if isinstance(value, str) and value.strip().lstrip("+-").isdigit():
+                return int(value)  # as --set and a hand-edited config.json give it
         try:
             number = float(value)
         except (TypeError, ValueError, OverflowError):
@@ -165,10 +176,14 @@ def _coerce(current: Any, value: Any, key: str) -> Any:
             return int(number)
         return number
     if isinstance(current, tuple):
-        seq = ast.literal_eval(value) if isinstance(value, str) else value
+        try:
+            seq = ast.literal_eval(value) if isinstance(value, str) else value
+        except (ValueError, SyntaxError):
+            seq = None
         if not isinstance(seq, (list, tuple)):
             raise ValueError(f"{key}: expected a list, got {value!r}")
-        return tuple(seq)
+        like = current[0] if current else None  # the elements take the type of the default's
+        return tuple(_coerce(like, item, f"{key}[{i}]") for i, item in enumerate(seq))
     return value
 
 
@@ -185,6 +200,8 @@ def apply(cfg: TrainConfig, data: dict[str, Any], prefix: str = "") -> None:
                 raise ValueError(f"{path}: expected a table of settings, got {value!r}")
             apply(current, value, prefix=f"{path}.")
         elif isinstance(current, dict):
+            if not isinstance(value, dict):
+                raise ValueError(f"{path}: expected a table of settings, got {value!r}")
             current.update(value)
         else:
             setattr(cfg, key, _coerce(current, value, path))
@@ -249,6 +266,8 @@ AT_LEAST_ONE = {"run": ("num_worlds", "total_frames", "checkpoint_every_frames",
                         "torch_threads"),
                 "ppo": ("frames_per_batch", "num_epochs", "num_minibatches"),
                 "model": ("embed_dim", "num_heads", "num_blocks", "memory_length", "hidden_size")}
+# Layer widths, each at least 1 (an empty list is a linear map).
+WIDTHS = ("upper_hidden", "critic_hidden")
 # Numbers that must be > 0, and ones in [0, 1] (discount and GAE lambda; 0 = one-step TD) or
 # [0, 1) (Adam's betas).
 POSITIVE = {"ppo": ("lr", "clip_epsilon", "max_grad_norm"), "model": ("init_std",), "run": ("eval_seconds",)}
@@ -262,6 +281,10 @@ def check(cfg: TrainConfig) -> None:
             value = getattr(getattr(cfg, section), name)
             if value < 1:
                 raise ValueError(f"{section}.{name} must be >= 1, got {value}")
+    for name in WIDTHS:
+        if any(width < 1 for width in getattr(cfg.model, name)):
+            raise ValueError(f"model.{name}: every width must be >= 1, got {list(getattr(cfg.model, name))}")
+    _check_mode_tasks(cfg)
     for section in ("run", "model", "ppo", "curriculum"):
         for f in fields(getattr(cfg, section)):
             value = getattr(getattr(cfg, section), f.name)

@@ -147,7 +147,7 @@ class DistillRun:
                                num_epochs=self.cfg.ppo.num_epochs, save_trainer_interval=10**18)
         MinibatchIterator(self.cfg.ppo.num_minibatches, seed=self.cfg.run.seed).register(self.trainer)
         threads.register(self.trainer)
-        FiniteGuard(self.student.modules()).register(self.trainer)
+        FiniteGuard(self.student.modules(), "Distil again with a lower --lr").register(self.trainer)
 
     def train(self) -> Path:
         self.trainer.train()

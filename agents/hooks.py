@@ -14,6 +14,7 @@ from torchrl.trainers import TrainerHookBase
 
 from jaeger_marl import TrainingDiverged
 
+from .checkpoint import first_non_finite
 from .mappo import shared_reward
 
 
@@ -29,22 +30,22 @@ class StatelessHook(TrainerHookBase):
 
 class FiniteGuard(StatelessHook):
     """``post_steps``, registered before every hook that saves: stops the run as soon as an update
-    leaves a NaN or inf parameter, so no checkpoint ever holds one (the last one written stays the
-    last good one) and the next collection does not fail on NaN actions far from the cause."""
+    leaves a NaN or inf parameter, so nothing saved ever holds one and the next collection does
+    not fail on NaN actions far from the cause. ``remedy`` ends the message: what to change, in
+    the settings of the run that registers it."""
 
-    def __init__(self, modules: dict[str, torch.nn.Module]):
+    def __init__(self, modules: dict[str, torch.nn.Module], remedy: str):
         self.modules = modules
+        self.remedy = remedy
         self.trainer = None
 
     def __call__(self) -> None:
         for name, module in self.modules.items():
-            for key, parameter in module.named_parameters():
-                if not torch.isfinite(parameter).all():
-                    raise TrainingDiverged(
-                        f"training diverged at {self.trainer.collected_frames:,} frames: the update left "
-                        f"non-finite values in {name} ({key}); nothing non-finite was saved, the last "
-                        "checkpoint is the last good one. A resume would diverge again at the same "
-                        "frame: start a new run with a lower ppo.lr or ppo.max_grad_norm")
+            key = first_non_finite(module)
+            if key is not None:
+                raise TrainingDiverged(
+                    f"training diverged at {self.trainer.collected_frames:,} frames: the update left "
+                    f"non-finite values in {name} ({key}); nothing non-finite was saved. {self.remedy}")
 
     def register(self, trainer, name: str = "finite_guard"):
         self.trainer = trainer

@@ -23,9 +23,10 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 
-from jaeger_marl import MissingExtra
+from jaeger_marl import MissingExtra, TrainingDiverged
 from jaeger_marl.atomic import atomic_write
 
+from .checkpoint import first_non_finite, refuse_non_finite
 from .config import TrainConfig, check
 from .hooks import ReturnScale
 from .policy import SplitAction
@@ -44,6 +45,7 @@ class RslRlVecEnv(VecEnv):
     ``critic`` (the privileged state); finished worlds restart inside ``step``."""
 
     def __init__(self, cfg: TrainConfig):
+        check(cfg)
         self.task = make_task(cfg, cfg.run.num_worlds)
         self.num_envs = self.task.num_worlds
         self.num_actions = self.task.robot.num_dof
@@ -109,25 +111,31 @@ def as_actor(policy: torch.nn.Module, robot) -> TensorDictSequential:
     return TensorDictSequential(whole, split)
 
 
-def train(cfg: TrainConfig, run_dir: Path) -> Path:
-    """Train for ``cfg.run.total_frames`` frames; writes ``run_dir/policy.pt`` (TorchScript)."""
-    check(cfg)
+def train(cfg: TrainConfig, env: RslRlVecEnv, run_dir: Path) -> Path:
+    """Train on ``env`` (built first by the caller, so that a start that fails there writes
+    nothing) for ``cfg.run.total_frames`` frames; writes ``run_dir/policy.pt`` (TorchScript).
+    rsl_rl's runner takes no hooks, so divergence is caught once, before the policy is saved."""
     torch.manual_seed(cfg.run.seed)
     with torch_threads(cfg.run.torch_threads):
-        env = RslRlVecEnv(cfg)
-        try:
-            runner_cfg = train_config(cfg)
-            runner = OnPolicyRunner(env, runner_cfg, log_dir=str(run_dir / "rsl_rl"), device=cfg.run.device)
-            batch = runner_cfg["num_steps_per_env"] * env.num_envs
-            iterations = -(-cfg.run.total_frames // batch)  # whole batches up to the budget, as TorchRL's
-            runner.learn(iterations)
-        finally:
-            env.close()
+        runner_cfg = train_config(cfg)
+        runner = OnPolicyRunner(env, runner_cfg, log_dir=str(run_dir / "rsl_rl"), device=cfg.run.device)
+        batch = runner_cfg["num_steps_per_env"] * env.num_envs
+        iterations = -(-cfg.run.total_frames // batch)  # whole batches up to the budget, as TorchRL's
+        runner.learn(iterations)
+    policy = runner.alg.get_policy()
+    key = first_non_finite(policy)
+    if key is not None:
+        raise TrainingDiverged(f"training diverged: rsl_rl's updates left non-finite values in the policy "
+                               f"({key}); no policy.pt was written. Start a new run with a lower ppo.lr "
+                               "or ppo.max_grad_norm")
     path = run_dir / "policy.pt"
     with atomic_write(path) as f:
-        torch.jit.save(torch.jit.script(runner.alg.get_policy().as_jit().cpu()), f)
+        torch.jit.save(torch.jit.script(policy.as_jit().cpu()), f)
     return path
 
 
 def load_actor(run_dir: Path, robot, device: str = "cpu") -> TensorDictSequential:
-    return as_actor(torch.jit.load(str(run_dir / "policy.pt"), map_location=device), robot)
+    path = run_dir / "policy.pt"
+    policy = torch.jit.load(str(path), map_location=device)
+    refuse_non_finite(policy, f"{path}: the policy's weights")
+    return as_actor(policy, robot)

@@ -73,6 +73,11 @@ def fresh_run_dir(cfg: TrainConfig) -> Path:
     return candidate
 
 
+# What a diverged run says to do: a resume would replay the same updates into the same NaN.
+RESTART_LOWER = ("The last checkpoint, if one was written, is the last good state, but a resume would diverge "
+                 "again at the same frame: start a new run with a lower ppo.lr or ppo.max_grad_norm")
+
+
 def refuse_existing_run(run_dir: Path, resumable: bool = True) -> None:
     """A FileExistsError if ``run_dir`` holds a run of any recipe: a MAPPO checkpoint (a trained or
     distilled one) or an rsl_rl policy (a new run would replace its config.json and eval.json).
@@ -182,7 +187,7 @@ class MappoRun:
             "advantage": AdvantageHook(make_gae(self.policy, ppo), scale),
             "minibatches": MinibatchIterator(ppo.num_minibatches, seed=cfg.run.seed),
             "training_stats": TrainingStats(self.env.base_env.reward_term_names),
-            "finite_guard": FiniteGuard(self.policy.modules()),  # before anything saves or acts
+            "finite_guard": FiniteGuard(self.policy.modules(), RESTART_LOWER),  # before anything saves
             "curriculum": curriculum,
             "checkpointer": Checkpointer(self, cfg.run.checkpoint_every_frames),
         }
@@ -200,9 +205,9 @@ class MappoRun:
             return None
         state = ckpt.load(self.checkpoint_path)
         # Settings added since the checkpoint was written take their defaults in both.
-        differ = config_differences(TrainConfig.from_dict(state["config"]).to_dict(), self.cfg.to_dict())
+        differ = config_differences(ckpt.saved_config(state, self.checkpoint_path).to_dict(), self.cfg.to_dict())
         if differ:
-            raise ValueError(f"the checkpoint was written with a different config ({', '.join(differ)}); "
+            raise ValueError(f"{self.checkpoint_path} was written with a different config ({', '.join(differ)}); "
                              "resume with the run's own config.json (jaeger-marl train --resume RUN_DIR)")
         return state
 

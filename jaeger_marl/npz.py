@@ -29,10 +29,9 @@ class NpzFields:
         return self._text(field, self[field])
 
     def name(self, field: str) -> str:
-        """A text field holding exactly one name."""
-        array = self[field]
-        names = self._text(field, array)
-        if array.ndim != 0:
+        """A text field holding exactly one name (a 0-d or one-element array)."""
+        names = self.names(field)
+        if len(names) != 1:
             raise ValueError(f"{self._path}: {field} must be one name, got {list(names)[:4]}")
         return names[0]
 

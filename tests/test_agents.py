@@ -308,7 +308,7 @@ def test_an_existing_run_is_never_overwritten(tmp_path):
     run.train()
     run.close()
     before = {p.name: p.read_bytes() for p in (tmp_path / "a").rglob("*") if p.is_file()}
-    with pytest.raises(ValueError, match=r"different config \(ppo.lr: 0.0003 -> 0.01\)"):
+    with pytest.raises(ValueError, match=r"last.pt was written with a different config \(ppo.lr: 0.0003 -> 0.01\)"):
         MappoRun(tiny_config("run.total_frames=64", "ppo.lr=1e-2"), tmp_path / "a",
                  progress_bar=False, resume=True)
     with pytest.raises(FileExistsError, match="--resume"):
@@ -367,8 +367,11 @@ def test_wrong_config_key_is_named():
 
 def test_legitimate_edge_values_are_kept():
     assert load_config("quick", ["ppo.lmbda=0", "ppo.gamma=1"]).ppo.lmbda == 0.0  # one-step TD advantages
-    seed = 2**53 + 1  # a float would round it
+    seed = 2**64 + 1  # a float would round it, from a file and from --set alike
     assert TrainConfig.from_dict({"run": {"seed": seed}}).run.seed == seed
+    assert load_config("quick", [f"run.seed={seed}"]).run.seed == seed
+    assert load_config("quick", ["run.total_frames=1e5"]).run.total_frames == 100_000
+    assert load_config("quick", ["model.upper_hidden=[64, 32]"]).model.upper_hidden == (64, 32)
     with pytest.raises(ValueError, match="run.seed: expected a whole number, got '1e400'"):  # inf
         TrainConfig.from_dict({"run": {"seed": "1e400"}})
     with pytest.raises(ValueError, match="ppo.lr: expected a number"):  # no float that large
@@ -397,6 +400,10 @@ def test_cli_reports_bad_config(capsys):
     ("ppo.max_grad_norm=nan", "ppo.max_grad_norm must be a finite number, got nan"),
     ("model.init_std=0", "model.init_std must be > 0, got 0.0"),
     ("ppo.betas=[0.9,1.0]", "ppo.betas must be two numbers in [0, 1), got [0.9, 1.0]"),
+    ("ppo.betas=(0.9,'a')", "ppo.betas[1]: expected a number, got 'a'"),
+    ("model.upper_hidden=(128.5,64)", "model.upper_hidden[0]: expected a whole number, got 128.5"),
+    ("model.critic_hidden=[64,0]", "model.critic_hidden: every width must be >= 1, got [64, 0]"),
+    ("model.upper_hidden=(1,", "model.upper_hidden: expected a list, got '(1,'"),
 ])
 def test_a_failed_start_is_one_line_and_leaves_no_run_directory(tmp_path, monkeypatch, capsys, setting, message):
     from jaeger_marl.cli import main
@@ -412,7 +419,8 @@ def test_resume_refuses_other_options_and_names_config_changes(tmp_path, capsys)
 
     assert main(["train", "--resume", str(tmp_path), "--set", "run.total_frames=100", "--preset", "cpu"]) == 2
     assert "it takes no --preset, --set" in capsys.readouterr().err
-    for broken in ('{"run": {"num_worl', "[1]"):  # a truncated file, and JSON that is not a table
+    for broken in ('{"run": {"num_worl', "[1]", '{"task": 5}', '{"mode_tasks": {"root": 5}}',
+                   '{"model": {"upper_hidden": "(1,"}}'):  # truncated, not a table, no table where one belongs
         (tmp_path / "config.json").write_text(broken)
         assert main(["train", "--resume", str(tmp_path)]) == 2
         assert capsys.readouterr().err.startswith(f"jaeger-marl: error: {tmp_path / 'config.json'}: ")
@@ -427,7 +435,8 @@ def test_a_diverging_update_stops_the_run_and_never_reaches_a_checkpoint(tmp_pat
     # from the fourth batch on, a NaN loss term: its gradients make every parameter NaN
     run.stepper.aux["poison"] = lambda batch: (float("nan") if run.trainer.collected_frames >= 256 else 0.0) * \
         sum(p.sum() for p in critic.parameters())
-    with pytest.raises(TrainingDiverged, match="training diverged at 256 frames: .* non-finite values in upper"):
+    with pytest.raises(TrainingDiverged, match="training diverged at 256 frames: .* non-finite values in upper"
+                                               ".* start a new run with a lower ppo.lr"):
         run.train()
     run.close()
     saved = torch.load(run.checkpoint_path, weights_only=False)
@@ -457,7 +466,7 @@ def test_a_checkpoint_that_does_not_fit_its_config_or_is_not_finite_is_refused(t
     key = next(iter(good["modules"]["lower"]))
     diverged = broken("nan.pt", lambda s: s["modules"]["lower"].update({key: torch.full_like(
         good["modules"]["lower"][key], float("nan"))}))
-    with pytest.raises(ValueError, match="nan.pt: the 'lower' weights hold NaN or inf"):
+    with pytest.raises(ValueError, match=rf"nan.pt: the 'lower' weights hold NaN or inf \({key};"):
         load_policy(diverged)
     with pytest.raises(ValueError, match="text.pt: its config: a config is a table of settings, got str"):
         load_policy(broken("text.pt", lambda s: s.update(config="x")))

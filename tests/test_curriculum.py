@@ -265,6 +265,45 @@ def test_rsl_rl_recipe_trains_and_evaluates_through_the_cli(tmp_path, capsys):
     assert "already holds" in capsys.readouterr().err
 
 
+def test_rsl_rl_runs_that_fail_or_diverge_leave_nothing_to_act_with(tmp_path, monkeypatch, capsys):
+    from jaeger_marl.agents import rsl_rl_baseline
+    from jaeger_marl.cli import main
+
+    def args(run_dir):
+        return ["train", "--recipe", "rsl_rl", "--run-dir", str(run_dir),
+                *[a for s in [*TINY, "run.total_frames=64"] for a in ("--set", s)]]
+
+    def no_clips(*_):
+        raise ValueError("the motion library does not fit")
+
+    with monkeypatch.context() as patch:  # a start that fails while the env is built writes nothing
+        patch.setattr(rsl_rl_baseline, "make_task", no_clips)
+        assert main(args(tmp_path / "failed")) == 2
+    assert "does not fit" in capsys.readouterr().err and not (tmp_path / "failed").exists()
+
+    learn = rsl_rl_baseline.OnPolicyRunner.learn
+
+    def diverging_learn(runner, *a, **kw):
+        learn(runner, *a, **kw)
+        with torch.no_grad():
+            next(runner.alg.get_policy().parameters()).fill_(float("nan"))
+
+    with monkeypatch.context() as patch:
+        patch.setattr(rsl_rl_baseline.OnPolicyRunner, "learn", diverging_learn)
+        assert main(args(tmp_path / "diverged")) == 2
+    assert "training diverged: rsl_rl's updates left non-finite values" in capsys.readouterr().err
+    assert not (tmp_path / "diverged" / "policy.pt").exists()
+
+    assert main(args(tmp_path / "good")) == 0  # a policy.pt made NaN after the fact is refused
+    policy = torch.jit.load(str(tmp_path / "good" / "policy.pt"))
+    with torch.no_grad():
+        next(policy.parameters()).fill_(float("nan"))
+    torch.jit.save(policy, str(tmp_path / "good" / "policy.pt"))
+    capsys.readouterr()
+    assert main(["eval", str(tmp_path / "good" / "policy.pt"), "--episodes", "1", "--seconds", "0.1"]) == 2
+    assert "policy.pt: the policy's weights hold NaN or inf" in capsys.readouterr().err
+
+
 # ---------------------------------------------------------------------------- distillation
 @pytest.fixture(scope="module")
 def teachers(tmp_path_factory):

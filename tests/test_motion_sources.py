@@ -315,6 +315,15 @@ def test_joint_npz_fps_may_be_stored_as_a_one_element_array(tmp_path):
     assert load_joint_npz(path).fps == 30.0
 
 
+def test_joint_npz_names_may_be_bytes_but_must_be_text(tmp_path):
+    path = tmp_path / "clip.npz"
+    np.savez(path, positions=np.zeros((5, 1, 3)), fps=30.0, joint_names=np.array([b"Pelvis"]))
+    assert load_joint_npz(path).joint_names == ("Pelvis",)
+    np.savez(path, positions=np.zeros((5, 1, 3)), fps=30.0, joint_names=np.array([7]))
+    with pytest.raises(ValueError, match="clip.npz: joint_names must hold text, got dtype int64"):
+        load_joint_npz(path)
+
+
 def test_a_broken_cached_wheel_is_deleted_with_a_clear_error(tmp_path):
     wheel = tmp_path / "wheel" / "holosoma_retargeting-0.1.0-py3-none-any.whl"
     wheel.parent.mkdir()
@@ -322,6 +331,19 @@ def test_a_broken_cached_wheel_is_deleted_with_a_clear_error(tmp_path):
     with pytest.raises(RuntimeError, match="is not a whole holosoma-retargeting==0.1.0 wheel .*fetch again"):
         fetch_omomo(tmp_path)
     assert not wheel.exists()
+
+
+def test_a_whole_wheel_without_the_clips_is_kept_and_named(tmp_path):
+    import zipfile
+
+    wheel = tmp_path / "wheel" / "holosoma_retargeting-0.1.0-py3-none-any.whl"
+    wheel.parent.mkdir()
+    with zipfile.ZipFile(wheel, "w") as z:  # a release laid out otherwise: downloading again would not help
+        z.writestr("holosoma_retargeting/__init__.py", "")
+    with pytest.raises(RuntimeError, match=r"0.1.0-py3-none-any.whl \(holosoma-retargeting==0.1.0\) has no "
+                                           r"holosoma_retargeting/.*; this loader knows the layout"):
+        fetch_omomo(tmp_path)
+    assert wheel.exists()
 
 
 def test_omomo_loader_rejects_other_tensors(tmp_path):

@@ -43,12 +43,6 @@ def model_file(model_dir: str | Path, model_type: str, gender: str) -> Path:
         f"its parent folder as model_dir")
 
 
-def _text(value: np.ndarray) -> str:
-    """A 0-d string field as text: AMASS files store ``gender`` as str or as bytes."""
-    item = value.item() if isinstance(value, np.ndarray) else value
-    return item.decode() if isinstance(item, bytes) else str(item)
-
-
 def load_amass(path: str | Path, model_dir: str | Path, gender: str | None = None) -> HumanMotion:
     """Global positions of the 22 body joints from an AMASS parameter file."""
     path = Path(path)
@@ -57,7 +51,7 @@ def load_amass(path: str | Path, model_dir: str | Path, gender: str | None = Non
         trans = _field(data, path, "trans").astype(np.float64)
         betas = _field(data, path, "betas").astype(np.float64).reshape(-1)
         fps = float(_field(data, path, "mocap_framerate", "mocap_frame_rate"))
-        file_gender = _text(_field(data, path, "gender")) if "gender" in data.files else "neutral"
+        file_gender = data.name("gender") if "gender" in data.files else "neutral"  # str or bytes
     model_type = next((k for k, w in _POSE_WIDTH.items() if poses.ndim == 2 and poses.shape[1] == w), None)
     if model_type is None:
         raise ValueError(f"{path}: field 'poses' has shape {poses.shape}, expected (T, 156) SMPL-H "

@@ -144,7 +144,10 @@ def _fetch(cache: Path, version: str) -> dict[str, list[Path]]:
                     tmp.replace(target)
                 finally:
                     tmp.unlink(missing_ok=True)
-    except (zipfile.BadZipFile, KeyError, zlib.error, EOFError) as exc:  # cut off, or not that wheel
+    except KeyError:  # a whole wheel of a release laid out otherwise: a new download would be the same
+        raise RuntimeError(f"{wheels[-1]} ({PACKAGE}=={version}) has no {_wheel_path(target.name)}; "
+                           f"this loader knows the layout of version {VERSION}") from None
+    except (zipfile.BadZipFile, zlib.error, EOFError) as exc:  # cut off
         wheels[-1].unlink()
         raise RuntimeError(f"{wheels[-1]} is not a whole {PACKAGE}=={version} wheel ({exc}); deleted it, "
                            "fetch again to download it anew") from None

@@ -22,13 +22,14 @@ def load_joint_npz(path: str | Path, mapping: Mapping[str, str] | None = None) -
     path = Path(path)
     with open_npz(path, "joint-position file", FIELDS) as data:
         positions, fps, names = (data[k] for k in FIELDS)
+        if names.ndim != 1:
+            raise ValueError(f"{path}: field 'joint_names' must be 1-D, got shape {names.shape}")
+        joint_names = list(data.names("joint_names"))  # str or bytes
     if not (np.issubdtype(positions.dtype, np.floating) or np.issubdtype(positions.dtype, np.integer)):
         raise ValueError(f"{path}: field 'positions' must be real numbers, got dtype {positions.dtype}")
     if np.size(fps) != 1 or not np.issubdtype(np.asarray(fps).dtype, np.number):
         raise ValueError(f"{path}: field 'fps' must be one number, got {fps!r}")
-    if names.ndim != 1:
-        raise ValueError(f"{path}: field 'joint_names' must be 1-D, got shape {names.shape}")
-    return canonical_motion(path.stem, float(np.reshape(fps, -1)[0]), positions, names.tolist(), str(path),
+    return canonical_motion(path.stem, float(np.reshape(fps, -1)[0]), positions, joint_names, str(path),
                             mapping)
 
 
