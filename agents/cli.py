@@ -119,12 +119,13 @@ def _train_rsl_rl(cfg, run_dir: Path | None, resume: bool):
     refuse_existing_run(run_dir)
     env = rsl_rl_baseline.RslRlVecEnv(cfg)  # first: a start that fails here leaves no run directory
     try:
+        runner = rsl_rl_baseline.make_runner(cfg, env, run_dir)
         _record_command(run_dir)
         write_config(cfg, run_dir)
         print(f"training {cfg.run.robot} in {cfg.run.mode} mode with rsl_rl's PPO (single MLP), preset "
               f"{cfg.preset!r}, {cfg.run.total_frames:,} frames on {cfg.run.num_worlds} worlds -> {run_dir}",
               flush=True)
-        policy = rsl_rl_baseline.train(cfg, env, run_dir)
+        policy = rsl_rl_baseline.train(cfg, runner, run_dir)
     finally:
         env.close()
     return run_dir, load_policy(policy)[1], {"policy": policy}

@@ -7,8 +7,9 @@ from __future__ import annotations
 import ast
 import json
 import math
+import re
 import tomllib
-from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -153,7 +154,18 @@ def read_config(path: Path) -> TrainConfig:
         raise ValueError(f"{path}: {exc}") from None
 
 
+WHOLE_NUMBER = re.compile(r"\s*[+-]?[0-9]+\s*")
+
+
+def _default(cfg: Any, name: str) -> Any:
+    """A dataclass field's default: the type a setting is read as (a tuple's elements too, however
+    short the current value has become)."""
+    f = next(f for f in fields(cfg) if f.name == name)
+    return f.default if f.default is not MISSING else f.default_factory()
+
+
 def _coerce(current: Any, value: Any, key: str) -> Any:
+    """``value`` read as the type of ``current`` (a field's default), or a ValueError naming ``key``."""
     if isinstance(current, bool):
         if isinstance(value, str):
             if value.lower() not in ("true", "false", "1", "0"):
@@ -161,10 +173,12 @@ def _coerce(current: Any, value: Any, key: str) -> Any:
             return value.lower() in ("true", "1")
         return bool(value)
     if isinstance(current, (int, float)):
+        if isinstance(value, bool):  # JSON's true is not 1 world
+            raise ValueError(f"{key}: expected a number, got {value!r}")
         if isinstance(current, int):  # exact, however large (a float would round a seed above 2**53)
-            if isinstance(value, int) and not isinstance(value, bool):
+            if isinstance(value, int):
                 return value
-            if isinstance(value, str) and value.strip().lstrip("+-").isdigit():
+            if isinstance(value, str) and WHOLE_NUMBER.fullmatch(value):
                 return int(value)  # as --set and a hand-edited config.json give it
         try:
             number = float(value)
@@ -178,12 +192,11 @@ def _coerce(current: Any, value: Any, key: str) -> Any:
     if isinstance(current, tuple):
         try:
             seq = ast.literal_eval(value) if isinstance(value, str) else value
-        except (ValueError, SyntaxError):
+        except (ValueError, SyntaxError, TypeError):  # TypeError: e.g. {[1]}, an unhashable set
             seq = None
         if not isinstance(seq, (list, tuple)):
             raise ValueError(f"{key}: expected a list, got {value!r}")
-        like = current[0] if current else None  # the elements take the type of the default's
-        return tuple(_coerce(like, item, f"{key}[{i}]") for i, item in enumerate(seq))
+        return tuple(_coerce(current[0], item, f"{key}[{i}]") for i, item in enumerate(seq))
     return value
 
 
@@ -204,16 +217,17 @@ def apply(cfg: TrainConfig, data: dict[str, Any], prefix: str = "") -> None:
                 raise ValueError(f"{path}: expected a table of settings, got {value!r}")
             current.update(value)
         else:
-            setattr(cfg, key, _coerce(current, value, path))
+            setattr(cfg, key, _coerce(_default(cfg, key), value, path))
 
 
 def parse_override(text: str) -> dict[str, Any]:
-    """``"ppo.lr=3e-4"`` -> ``{"ppo": {"lr": "3e-4"}}``; task values are parsed as Python literals."""
+    """``"ppo.lr=3e-4"`` -> ``{"ppo": {"lr": "3e-4"}}``; task and mode_tasks values are parsed as
+    Python literals (tables of options), the others by the setting's type."""
     if "=" not in text:
         raise ValueError(f"--set expects key=value, got {text!r}")
     key, value = text.split("=", 1)
     parts = key.strip().split(".")
-    if parts[0] == "task":
+    if parts[0] in ("task", "mode_tasks"):
         try:
             value = ast.literal_eval(value)
         except (ValueError, SyntaxError):
@@ -266,6 +280,9 @@ AT_LEAST_ONE = {"run": ("num_worlds", "total_frames", "checkpoint_every_frames",
                         "torch_threads"),
                 "ppo": ("frames_per_batch", "num_epochs", "num_minibatches"),
                 "model": ("embed_dim", "num_heads", "num_blocks", "memory_length", "hidden_size")}
+# Settings where 0 means something (the first seed, no time limit) but < 0 nothing; TorchThreads
+# checks run.update_threads itself.
+NON_NEGATIVE = {"run": ("seed", "max_minutes")}
 # Layer widths, each at least 1 (an empty list is a linear map).
 WIDTHS = ("upper_hidden", "critic_hidden")
 # Numbers that must be > 0, and ones in [0, 1] (discount and GAE lambda; 0 = one-step TD) or
@@ -281,6 +298,11 @@ def check(cfg: TrainConfig) -> None:
             value = getattr(getattr(cfg, section), name)
             if value < 1:
                 raise ValueError(f"{section}.{name} must be >= 1, got {value}")
+    for section, names in NON_NEGATIVE.items():
+        for name in names:
+            value = getattr(getattr(cfg, section), name)
+            if value < 0:
+                raise ValueError(f"{section}.{name} must be >= 0, got {value}")
     for name in WIDTHS:
         if any(width < 1 for width in getattr(cfg.model, name)):
             raise ValueError(f"model.{name}: every width must be >= 1, got {list(getattr(cfg.model, name))}")

@@ -111,16 +111,21 @@ def as_actor(policy: torch.nn.Module, robot) -> TensorDictSequential:
     return TensorDictSequential(whole, split)
 
 
-def train(cfg: TrainConfig, env: RslRlVecEnv, run_dir: Path) -> Path:
-    """Train on ``env`` (built first by the caller, so that a start that fails there writes
-    nothing) for ``cfg.run.total_frames`` frames; writes ``run_dir/policy.pt`` (TorchScript).
-    rsl_rl's runner takes no hooks, so divergence is caught once, before the policy is saved."""
+def make_runner(cfg: TrainConfig, env: RslRlVecEnv, run_dir: Path) -> OnPolicyRunner:
+    """rsl_rl's runner on ``env``, its networks drawn from ``cfg.run.seed``. It writes nothing
+    until it learns (its logs go to ``run_dir/rsl_rl``), so a caller builds it, and the env, before
+    writing the run directory: a start that fails leaves none."""
     torch.manual_seed(cfg.run.seed)
     with torch_threads(cfg.run.torch_threads):
-        runner_cfg = train_config(cfg)
-        runner = OnPolicyRunner(env, runner_cfg, log_dir=str(run_dir / "rsl_rl"), device=cfg.run.device)
-        batch = runner_cfg["num_steps_per_env"] * env.num_envs
-        iterations = -(-cfg.run.total_frames // batch)  # whole batches up to the budget, as TorchRL's
+        return OnPolicyRunner(env, train_config(cfg), log_dir=str(run_dir / "rsl_rl"), device=cfg.run.device)
+
+
+def train(cfg: TrainConfig, runner: OnPolicyRunner, run_dir: Path) -> Path:
+    """Learn for ``cfg.run.total_frames`` frames; writes ``run_dir/policy.pt`` (TorchScript).
+    rsl_rl's runner takes no hooks, so divergence is caught once, before the policy is saved (its
+    own ``rsl_rl/model_*.pt`` files are written by the runner as it goes)."""
+    iterations = -(-cfg.run.total_frames // cfg.ppo.frames_per_batch)  # whole batches, as TorchRL's
+    with torch_threads(cfg.run.torch_threads):
         runner.learn(iterations)
     policy = runner.alg.get_policy()
     key = first_non_finite(policy)

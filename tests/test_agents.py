@@ -372,6 +372,12 @@ def test_legitimate_edge_values_are_kept():
     assert load_config("quick", [f"run.seed={seed}"]).run.seed == seed
     assert load_config("quick", ["run.total_frames=1e5"]).run.total_frames == 100_000
     assert load_config("quick", ["model.upper_hidden=[64, 32]"]).model.upper_hidden == (64, 32)
+    assert load_config("quick", ["mode_tasks={'pose': {'procedural_clips': 6}}"]).mode_tasks == \
+        {"pose": {"procedural_clips": 6}}
+    with pytest.raises(ValueError, match=r"upper_hidden\[0\]: expected a whole number, got 64.5"):
+        load_config("quick", ["model.upper_hidden=[]", "model.upper_hidden=[64.5]"])  # typed as the default's
+    with pytest.raises(ValueError, match="run.seed: expected a number, got True"):  # JSON's true is not 1
+        TrainConfig.from_dict({"run": {"seed": True}})
     with pytest.raises(ValueError, match="run.seed: expected a whole number, got '1e400'"):  # inf
         TrainConfig.from_dict({"run": {"seed": "1e400"}})
     with pytest.raises(ValueError, match="ppo.lr: expected a number"):  # no float that large
@@ -404,6 +410,9 @@ def test_cli_reports_bad_config(capsys):
     ("model.upper_hidden=(128.5,64)", "model.upper_hidden[0]: expected a whole number, got 128.5"),
     ("model.critic_hidden=[64,0]", "model.critic_hidden: every width must be >= 1, got [64, 0]"),
     ("model.upper_hidden=(1,", "model.upper_hidden: expected a list, got '(1,'"),
+    ("run.seed=-3", "run.seed must be >= 0, got -3"),
+    ("run.seed=+-5", "run.seed: expected a number, got '+-5'"),
+    ("model.upper_hidden={[1]}", "model.upper_hidden: expected a list, got '{[1]}'"),
 ])
 def test_a_failed_start_is_one_line_and_leaves_no_run_directory(tmp_path, monkeypatch, capsys, setting, message):
     from jaeger_marl.cli import main

@@ -273,13 +273,14 @@ def test_rsl_rl_runs_that_fail_or_diverge_leave_nothing_to_act_with(tmp_path, mo
         return ["train", "--recipe", "rsl_rl", "--run-dir", str(run_dir),
                 *[a for s in [*TINY, "run.total_frames=64"] for a in ("--set", s)]]
 
-    def no_clips(*_):
+    def no_clips(*_, **__):
         raise ValueError("the motion library does not fit")
 
-    with monkeypatch.context() as patch:  # a start that fails while the env is built writes nothing
-        patch.setattr(rsl_rl_baseline, "make_task", no_clips)
-        assert main(args(tmp_path / "failed")) == 2
-    assert "does not fit" in capsys.readouterr().err and not (tmp_path / "failed").exists()
+    for where in ("make_task", "OnPolicyRunner"):  # a start that fails in the env or the networks writes nothing
+        with monkeypatch.context() as patch:
+            patch.setattr(rsl_rl_baseline, where, no_clips)
+            assert main(args(tmp_path / "failed")) == 2
+        assert "does not fit" in capsys.readouterr().err and not (tmp_path / "failed").exists()
 
     learn = rsl_rl_baseline.OnPolicyRunner.learn
 
