@@ -432,8 +432,8 @@ def test_an_env_that_has_rendered_still_copies(front_end):
 def test_copies_made_before_the_first_reset_do_not_replay_each_other(front_end):
     """Gymnasium's seeding rule: the first reset without a seed draws fresh entropy, so copies
     of a never-reset env (how vector envs make their copies) draw their own commands; a seed
-    still makes them equal."""
-    env = ONE_WORLD_FRONT_ENDS[front_end]("h1", episode_length_s=1.0)
+    still makes them equal. No stand-still commands: two copies could both draw one."""
+    env = ONE_WORLD_FRONT_ENDS[front_end]("h1", episode_length_s=1.0, standing_probability=0.0)
     copies = [pickle.loads(pickle.dumps(env)) for _ in range(3)]
     try:
         for twin in copies:
