@@ -275,49 +275,43 @@ def load_config(preset: str = "paper", overrides: list[str] = (), recipe: str = 
     return cfg
 
 
-# Sizes and budgets that must be at least 1 (a zero divides or trains nothing).
-AT_LEAST_ONE = {"run": ("num_worlds", "total_frames", "checkpoint_every_frames", "eval_episodes",
-                        "torch_threads"),
-                "ppo": ("frames_per_batch", "num_epochs", "num_minibatches"),
-                "model": ("embed_dim", "num_heads", "num_blocks", "memory_length", "hidden_size")}
-# Settings where 0 means something (the first seed, no time limit) but < 0 nothing; TorchThreads
-# checks run.update_threads itself.
-NON_NEGATIVE = {"run": ("seed", "max_minutes")}
+# Bounds on single settings: (the bound as the error states it, whether a value keeps it, the
+# settings). Sizes and budgets are at least 1 (a zero divides or trains nothing); a seed or a time
+# limit may be 0 but not negative (TorchThreads checks run.update_threads itself); rates, the
+# action std and the evaluation length are > 0.
+BOUNDS = (
+    (">= 1", lambda v: v >= 1, {
+        "run": ("num_worlds", "total_frames", "checkpoint_every_frames", "eval_episodes", "torch_threads"),
+        "ppo": ("frames_per_batch", "num_epochs", "num_minibatches"),
+        "model": ("embed_dim", "num_heads", "num_blocks", "memory_length", "hidden_size")}),
+    (">= 0", lambda v: v >= 0, {"run": ("seed", "max_minutes")}),
+    ("> 0", lambda v: v > 0, {
+        "ppo": ("lr", "clip_epsilon", "max_grad_norm"), "model": ("init_std",), "run": ("eval_seconds",)}),
+)
 # Layer widths, each at least 1 (an empty list is a linear map).
 WIDTHS = ("upper_hidden", "critic_hidden")
-# Numbers that must be > 0, and ones in [0, 1] (discount and GAE lambda; 0 = one-step TD) or
-# [0, 1) (Adam's betas).
-POSITIVE = {"ppo": ("lr", "clip_epsilon", "max_grad_norm"), "model": ("init_std",), "run": ("eval_seconds",)}
+# Numbers in [0, 1] (discount and GAE lambda; 0 = one-step TD); Adam's betas lie in [0, 1).
 DISCOUNTS = ("gamma", "lmbda")
 
 
 def check(cfg: TrainConfig) -> None:
     """Refuse a config that could not run, naming the setting, before anything is built."""
-    for section, names in AT_LEAST_ONE.items():
-        for name in names:
-            value = getattr(getattr(cfg, section), name)
-            if value < 1:
-                raise ValueError(f"{section}.{name} must be >= 1, got {value}")
-    for section, names in NON_NEGATIVE.items():
-        for name in names:
-            value = getattr(getattr(cfg, section), name)
-            if value < 0:
-                raise ValueError(f"{section}.{name} must be >= 0, got {value}")
-    for name in WIDTHS:
-        if any(width < 1 for width in getattr(cfg.model, name)):
-            raise ValueError(f"model.{name}: every width must be >= 1, got {list(getattr(cfg.model, name))}")
-    _check_mode_tasks(cfg)
-    for section in ("run", "model", "ppo", "curriculum"):
+    for section in ("run", "model", "ppo", "curriculum"):  # first: a NaN keeps no bound either
         for f in fields(getattr(cfg, section)):
             value = getattr(getattr(cfg, section), f.name)
             numbers = value if isinstance(value, tuple) else (value,)
             if any(isinstance(v, float) and not math.isfinite(v) for v in numbers):
                 raise ValueError(f"{section}.{f.name} must be a finite number, got {value}")
-    for section, names in POSITIVE.items():
-        for name in names:
-            value = getattr(getattr(cfg, section), name)
-            if not value > 0:
-                raise ValueError(f"{section}.{name} must be > 0, got {value}")
+    for bound, holds, settings in BOUNDS:
+        for section, names in settings.items():
+            for name in names:
+                value = getattr(getattr(cfg, section), name)
+                if not holds(value):
+                    raise ValueError(f"{section}.{name} must be {bound}, got {value}")
+    for name in WIDTHS:
+        if any(width < 1 for width in getattr(cfg.model, name)):
+            raise ValueError(f"model.{name}: every width must be >= 1, got {list(getattr(cfg.model, name))}")
+    _check_mode_tasks(cfg)
     for name in DISCOUNTS:
         if not 0 <= getattr(cfg.ppo, name) <= 1:
             raise ValueError(f"ppo.{name} must be in [0, 1], got {getattr(cfg.ppo, name)}")
