@@ -68,11 +68,7 @@ class HumanoidWbcGymEnv(OneWorldEnv, gymnasium.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        if self._view is None:
-            from jaeger_marl.sim.render import WorldRenderer
-
-            self._view = WorldRenderer(self.task.sim)
-        return self._view.render(0)
+        return self._render_world()
 
     def close(self) -> None:
         self._close_view()

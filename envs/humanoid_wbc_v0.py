@@ -136,14 +136,7 @@ class HumanoidWbcParallelEnv(OneWorldEnv, ParallelEnv):
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
             return None
-        from jaeger_marl.sim.render import WorldRenderer, WorldViewer
-
-        if self._view is None:
-            self._view = (WorldRenderer if self.render_mode == "rgb_array" else WorldViewer)(self.task.sim)
-        if self.render_mode == "rgb_array":
-            return self._view.render(0)
-        self._view.show(0)
-        return None
+        return self._render_world()
 
     def close(self) -> None:
         self._close_view()

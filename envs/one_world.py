@@ -1,5 +1,5 @@
 """What the one-world front-ends (PettingZoo, Gymnasium) share: Gymnasium's seeding rule, and
-copies that leave their renderer behind."""
+a lazily made renderer that copies leave behind."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Optional
 
 
 class OneWorldEnv:
-    """Mixed into an env that holds a one-world ``task`` and a lazily made renderer ``_view``."""
+    """Mixed into an env that holds a one-world ``task`` and a ``render_mode``."""
 
     _view = None  # a WorldRenderer or WorldViewer, made by the first render()
     _has_reset = False
@@ -26,6 +26,18 @@ class OneWorldEnv:
         state = self.__dict__.copy()
         state["_view"] = None
         return state
+
+    def _render_world(self):
+        """The world in ``render_mode``: an RGB frame ("rgb_array"), or shown in the viewer
+        ("human", None returned). The renderer or viewer is made on the first call."""
+        from jaeger_marl.sim.render import WorldRenderer, WorldViewer
+
+        if self._view is None:
+            self._view = (WorldRenderer if self.render_mode == "rgb_array" else WorldViewer)(self.task.sim)
+        if self.render_mode == "rgb_array":
+            return self._view.render(0)
+        self._view.show(0)
+        return None
 
     def _close_view(self) -> None:
         if self._view is not None:
