@@ -38,12 +38,11 @@ class HumanoidWbcGymEnv(OneWorldEnv, gymnasium.Env):
             -np.inf, np.inf, (t.config.lower_history * t.obs_dim,), np.float32)
         self.action_space = gymnasium.spaces.Box(t.action_low, t.action_high, dtype=np.float32)
         self.joint_names = t.robot.joint_names
-        self._info_keys = tuple(f"reward/{name}" for name in t.reward_terms)
+        self._info_keys = (*(f"reward/{name}" for name in t.reward_terms), "diverged", "episode_step")
 
     def _info(self) -> dict:
         t = self.task
-        info = dict(zip(self._info_keys, t.world_reward_values(0)))
-        info["diverged"] = float(t.sim.diverged[0])
+        info = dict(zip(self._info_keys, t.world_info(0)))
         info["state"] = t.state[0].copy()
         return info
 

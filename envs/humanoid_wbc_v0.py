@@ -59,7 +59,7 @@ class HumanoidWbcParallelEnv(OneWorldEnv, ParallelEnv):
         self._actions = np.zeros((1, r.num_dof))
         # agent -> (its joints, its action shape); a contiguous joint group is a slice (no gather)
         self._action_layout = {a: (as_slice(self.groups[a]), self.action_spaces[a].shape) for a in AGENTS}
-        self._reward_keys = tuple(f"reward/{name}" for name in self.task.reward_terms)
+        self._info_keys = (*(f"reward/{name}" for name in self.task.reward_terms), "diverged", "episode_step")
 
     # The same space object on every call (PettingZoo's API test checks identity).
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
@@ -79,10 +79,7 @@ class HumanoidWbcParallelEnv(OneWorldEnv, ParallelEnv):
 
     def _infos(self) -> dict[str, dict[str, float]]:
         """Each agent's own info dict: the reward terms, whether the world diverged, the step."""
-        t = self.task
-        info = dict(zip(self._reward_keys, t.world_reward_values(0)))
-        info["diverged"] = float(t.sim.diverged[0])
-        info["episode_step"] = float(t.steps[0])
+        info = dict(zip(self._info_keys, self.task.world_info(0)))
         return {AGENTS[0]: info, AGENTS[1]: info.copy()}
 
     def reset(self, seed: Optional[int] = None, options: Optional[dict] = None):

@@ -65,9 +65,12 @@ def test_observation_reward_info(make):
     assert obs.shape == (15 * t.obs_dim,) and obs.dtype == np.float32
     np.testing.assert_array_equal(obs, t.lower_obs[0])
     assert info["state"].shape == (t.state_dim,) and info["state"].dtype == np.float32
+    assert (info["episode_step"], info["diverged"]) == (0.0, 0.0)
+    keys = set(info)
     rng = np.random.default_rng(1)
-    for _ in range(5):
+    for step in range(1, 6):
         obs, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        assert set(info) == keys and (info["episode_step"], info["diverged"]) == (float(step), 0.0)
         assert isinstance(reward, float) and isinstance(terminated, bool) and isinstance(truncated, bool)
         assert reward == pytest.approx(float(t.reward[0]))
         assert info["state"].shape == (t.state_dim,)

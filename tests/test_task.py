@@ -376,6 +376,8 @@ def test_reward_terms_match_their_documented_formulas(tasks, mode):
                                                              "dof_vel_limits", "stumble"))
         finished = np.flatnonzero(task.terminated | task.truncated)
         task.reset(finished)
+        for w in range(task.num_worlds):  # the infos' values: after a step or a reset
+            assert task.world_info(w) == expected_world_info(task, w)
     assert seen_contact and seen_events  # the count and event terms were exercised, not all zero
 
 
@@ -553,14 +555,24 @@ def test_reset_rejects_masks_and_bad_indices_before_changing_anything(tasks):
         np.testing.assert_array_equal(getattr(task, name), value)
 
 
+def expected_world_info(task, world: int) -> list[float]:
+    """What ``world_info`` documents, read from the task's own arrays."""
+    terms = [float(values[world]) for values in task.reward_terms.values()]
+    return [*terms, float(task.sim.diverged[world]), float(task.steps[world])]
+
+
 def test_a_new_episode_is_not_flagged_diverged(tasks, tmp_path, monkeypatch):
+    """Nor in the infos' values, which report the divergence with zero reward terms until then."""
     monkeypatch.chdir(tmp_path)  # MuJoCo logs the blow-up to MUJOCO_LOG.TXT in the working directory
     task = tasks(n=2)
     task.sim.qvel[1] = 1e4
     task.step(np.zeros((2, task.robot.num_dof)))
     assert task.sim.diverged.tolist() == [False, True] and task.terminated[1]
+    assert task.world_info(1) == [0.0] * len(task.reward_terms) + [1.0, 1.0]
+    assert task.world_info(0) == expected_world_info(task, 0) and task.world_info(0)[-2:] == [0.0, 1.0]
     task.reset([1])
     assert not task.sim.diverged.any()
+    assert task.world_info(1) == [0.0] * len(task.reward_terms) + [0.0, 0.0]
 
 
 def test_construction_seed_equals_reseeding(tasks):
@@ -588,8 +600,8 @@ def test_one_or_no_reward_term_left_active(tasks, kept):
     task = tasks(reward_weights=weights)
     task.step(np.zeros((1, task.robot.num_dof)))
     assert list(task.reward_terms) == kept
-    values = task.world_reward_values(0)
-    assert isinstance(values, tuple) and len(values) == len(kept)
+    *values, diverged, step = task.world_info(0)
+    assert len(values) == len(kept) and (diverged, step) == (0.0, 1.0)
     assert task.reward[0] == pytest.approx(sum(values))
 
 

@@ -207,11 +207,14 @@ def step_both_paths(fast, generic, td_fast, td_generic):
 
 @pytest.mark.parametrize("config", [dict(num_worlds=6, seed=2),  # worlds fall one by one
                                     dict(num_worlds=3, seed=0, episode_length_s=0.1, **DETERMINISTIC)])
-def test_step_and_maybe_reset_matches_torchrl_generic_path(envs, config):
+@pytest.mark.parametrize("writes_next", [True, False], ids=["next-written", "next-unwritten"])
+def test_step_and_maybe_reset_matches_torchrl_generic_path(envs, config, writes_next):
     """The env's own step_and_maybe_reset gives what EnvBase's generic one gives, resets included,
     with keys the env does not produce (at the root and in a group, as a policy's extras are)
-    carried over, and an undeclared key written under "next" left there: zeroed in the finished worlds by both, except when every world finished
-    together (the second case: all episodes are cut short at once), where both keep them."""
+    carried over, zeroed in the finished worlds by both, except when every world finished
+    together (the second case: all episodes are cut short at once), where both keep them; and,
+    where the policy wrote an undeclared key under "next", that key left there. Without such a
+    key the next root shares the step output's leaves (the env's own path builds both at once)."""
     fast, generic = envs(**config), envs(**config)
     n = fast.num_worlds
     td_fast, td_generic = fast.reset(), generic.reset()
@@ -224,9 +227,12 @@ def test_step_and_maybe_reset_matches_torchrl_generic_path(envs, config):
             td.update({(g, "action"): a for g, a in actions.items()})
             td.set("carried", torch.ones(n, 2))
             td.set(("lower", "logits"), torch.full((n, 1, 3), 2.0))
-            td.set(("next", "hint"), torch.full((n, 1), 5.0))  # undeclared: step_mdp leaves it
+            if writes_next:
+                td.set(("next", "hint"), torch.full((n, 1), 5.0))  # undeclared: step_mdp leaves it
         out_fast, td_fast, td_generic = step_both_paths(fast, generic, td_fast, td_generic)
         finished = out_fast["next", "done"].squeeze(-1)
+        if not finished.any():
+            assert td_fast["lower", "observation"] is out_fast["next", "lower", "observation"]
         resets += int(finished.sum())
         zeroed = finished & ~finished.all()
         assert (td_fast["carried"][zeroed] == 0).all() and (td_fast["carried"][~zeroed] == 1).all()
@@ -237,12 +243,14 @@ def test_step_and_maybe_reset_matches_torchrl_generic_path(envs, config):
 
 @pytest.mark.parametrize("config", [dict(num_worlds=6, seed=2),
                                     dict(num_worlds=3, seed=0, episode_length_s=0.1, **DETERMINISTIC)])
-def test_primed_env_keeps_its_own_step_and_matches_the_generic_path(envs, config):
+@pytest.mark.parametrize("writes_next", [True, False], ids=["next-written", "next-unwritten"])
+def test_primed_env_keeps_its_own_step_and_matches_the_generic_path(envs, config, writes_next):
     """A PrimedEnv (a recurrent policy's memory declared by a zero TensorDictPrimer) steps through
     the env's own step_and_maybe_reset and gives what TorchRL's generic path through the primer
     gives: the policy's successors written under "next" become the next root's memory, zeroed
     where worlds reset, also when every world finished together; undeclared keys under "next"
-    stay there, the root keeping its own entry."""
+    stay there, the root keeping its own entry. A policy that writes nothing under "next" (its
+    memory updated at the root) has the primer carry the memory on every step."""
     from torchrl.data import Composite, Unbounded
 
     from jaeger_marl.envs.torchrl_env import PrimedEnv
@@ -264,6 +272,9 @@ def test_primed_env_keeps_its_own_step_and_matches_the_generic_path(envs, config
             td.update(actions)
             td.set("carried", torch.ones(n, 2))
             td.set("extra", torch.ones(n, 1))  # undeclared under "next": the root's entry stays
+            if not writes_next:
+                td.set("memory", td["memory"] + 1)
+                continue
             td.set(("next", "extra"), torch.full((n, 1), 100.0))
             td.set(("next", "lower", "hint"), torch.full((n, 1, 1), 5.0))
             if step % 7 != 3:  # the policy renews its memory; on the others the primer carries it

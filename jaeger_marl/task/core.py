@@ -25,7 +25,6 @@ The per-step work after the physics runs in the compiled kernels of :mod:`.kerne
 from __future__ import annotations
 
 import functools
-import operator
 from typing import Optional, Sequence
 
 import numpy as np
@@ -45,18 +44,6 @@ from .rewards import REWARD_NAMES, active_terms
 CLOCK_TOLERANCE = 1e-9  # s; far above the rounding of summed policy steps, far below a step
 # What _bind_views makes, not pickled: views (their copies would be detached) and kernel bindings.
 _BOUND = ("_arrays", "_prepare_step", "_after_step", "reward_terms", "_flat_ring")
-
-
-def _tuple_getter(indices: list[int]):
-    """``operator.itemgetter`` that always returns a tuple (it returns a bare item for one index
-    and refuses none): one term or none may be left active. Picklable, as the task is."""
-    if len(indices) > 1:
-        return operator.itemgetter(*indices)
-    return functools.partial(_pick, tuple(indices))
-
-
-def _pick(indices: tuple[int, ...], values: list) -> tuple:
-    return tuple(values[i] for i in indices)
 
 
 @functools.lru_cache(maxsize=8)
@@ -124,7 +111,7 @@ class WbcTask:
         for term in self.terms:
             self._term_scale[REWARD_NAMES.index(term.name)] = term.weight * self.dt
         self._active_rows = np.array([REWARD_NAMES.index(t.name) for t in self.terms], dtype=np.int64)
-        self._pick_active = _tuple_getter(self._active_rows.tolist())  # from a list, no gather
+        self._world_info = np.zeros((n, len(self.terms) + 2))
         self.terminated = np.zeros(n, dtype=bool)
         self.truncated = np.zeros(n, dtype=bool)
         self.base_rpy = np.zeros((n, 3))
@@ -154,6 +141,7 @@ class WbcTask:
             "air_time_at_touchdown", "first_contact", "base_rpy", "projected_gravity",
             "base_lin_vel_heading", "step_obs", "state", "terminated", "truncated", "reward",
             "episode_return", "soft_range", "action_low", "action_high")}
+        task.update(world_info=self._world_info, active_rows=self._active_rows)
         self._arrays = hold(kernels.TaskArrays(
             **simulator, **task,
             default_pose=r.default_pose, upper_idx=r.upper_idx, lower_idx=r.lower_idx,
@@ -251,9 +239,11 @@ class WbcTask:
         """[terms, N] copy of the last step's weighted values, rows in ``reward_terms`` order."""
         return self._term_values[self._active_rows]
 
-    def world_reward_values(self, world: int) -> tuple[float, ...]:
-        """The last step's weighted values in one world, in ``reward_terms`` order (for infos)."""
-        return self._pick_active(self._term_values[:, world].tolist())
+    def world_info(self, world: int) -> list[float]:
+        """One world's info values after the last step or reset: each reward term's weighted
+        value in ``reward_terms`` order, then 1.0 if the world diverged (else 0.0), then its
+        episode step."""
+        return self._world_info[world].tolist()
 
     # ---------------------------------------------------------------------------------- reset
     def reset(self, worlds: Optional[Sequence[int] | np.ndarray] = None) -> np.ndarray:

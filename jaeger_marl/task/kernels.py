@@ -97,6 +97,8 @@ class TaskArrays(NamedTuple):
     term_values: np.ndarray  # [terms, N] weighted
     reward: np.ndarray  # [N]
     episode_return: np.ndarray
+    world_info: np.ndarray  # [N, active terms + 2] the active term values, diverged, step (infos)
+    active_rows: np.ndarray  # [active terms] their rows of term_values
     # Constants
     pose_mode: bool
     obs_scales: np.ndarray  # ang_vel, lin_vel, dof_pos, dof_vel
@@ -180,6 +182,7 @@ def after_step(holder, amplitude_scale, hold_upper, slot):
             t.term_values[k, w] *= t.term_scale[k]
             t.reward[w] += t.term_values[k, w]
         t.episode_return[w] += t.reward[w]
+    _record_info(t, everyone)
 
 
 @njit(cache=True)
@@ -203,6 +206,19 @@ def after_reset(holder, ids, amplitude_scale, hold_upper):
     for w in ids:
         for k in range(t.history.shape[1]):
             t.history[w, k] = t.step_obs[w]
+    _record_info(t, ids)
+
+
+@njit(cache=True, inline="always")
+def _record_info(t, worlds):
+    """Each world's info values in one row: a one-world front-end's info dict is then one
+    ``tolist`` of it, where reading the values one by one cost several µs after a physics step."""
+    active = t.active_rows.shape[0]
+    for w in worlds:
+        for i in range(active):
+            t.world_info[w, i] = t.term_values[t.active_rows[i], w]
+        t.world_info[w, active] = t.diverged[w]
+        t.world_info[w, active + 1] = t.steps[w]
 
 
 # The passes below take the whole TaskArrays once and loop over the worlds inside: a call per
