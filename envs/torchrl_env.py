@@ -116,9 +116,11 @@ class HumanoidWbcTorchEnv(EnvBase):
         arrays that are copied once each, the leaves being views of them: a step's fixed cost is
         per array and per leaf."""
         t, n, k = self.task, self.num_worlds, len(self._info_scalars)
-        self._terms.T[:] = t.reward_term_values()
+        values, terms = t.info_values, len(self.reward_term_names)  # the terms, diverged, the step
+        self._terms[:] = values[:, :terms]
         scalars, flags = self._scalars, self._flags
-        scalars[0], scalars[1], scalars[2], scalars[k:] = t.episode_return, t.steps, t.sim.diverged, t.reward
+        scalars[0], scalars[1], scalars[2], scalars[k:] = (t.episode_return, values[:, terms + 1],
+                                                           values[:, terms], t.reward)
         np.logical_or(t.terminated, t.truncated, out=flags[0, 0])
         flags[1, 0], flags[2, 0] = t.terminated, t.truncated
         flags[:, 1:] = flags[:, :1]  # both groups share the episode's flags, each in its own rows

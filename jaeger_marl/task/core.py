@@ -111,7 +111,9 @@ class WbcTask:
         for term in self.terms:
             self._term_scale[REWARD_NAMES.index(term.name)] = term.weight * self.dt
         self._active_rows = np.array([REWARD_NAMES.index(t.name) for t in self.terms], dtype=np.int64)
-        self._world_info = np.zeros((n, len(self.terms) + 2))
+        # What every front-end reports as infos, per world, kept by the kernels: the active terms'
+        # weighted values in reward_terms order, then diverged (1.0 / 0.0), then the episode step.
+        self.info_values = np.zeros((n, len(self.terms) + 2))
         self.terminated = np.zeros(n, dtype=bool)
         self.truncated = np.zeros(n, dtype=bool)
         self.base_rpy = np.zeros((n, 3))
@@ -141,7 +143,7 @@ class WbcTask:
             "air_time_at_touchdown", "first_contact", "base_rpy", "projected_gravity",
             "base_lin_vel_heading", "step_obs", "state", "terminated", "truncated", "reward",
             "episode_return", "soft_range", "action_low", "action_high")}
-        task.update(world_info=self._world_info, active_rows=self._active_rows)
+        task.update(info_values=self.info_values, active_rows=self._active_rows)
         self._arrays = hold(kernels.TaskArrays(
             **simulator, **task,
             default_pose=r.default_pose, upper_idx=r.upper_idx, lower_idx=r.lower_idx,
@@ -235,15 +237,11 @@ class WbcTask:
     def upper_obs(self) -> np.ndarray:
         return self.window(self.config.upper_history)
 
-    def reward_term_values(self) -> np.ndarray:
-        """[terms, N] copy of the last step's weighted values, rows in ``reward_terms`` order."""
-        return self._term_values[self._active_rows]
-
     def world_info(self, world: int) -> list[float]:
-        """One world's info values after the last step or reset: each reward term's weighted
+        """One world's ``info_values`` after the last step or reset: each reward term's weighted
         value in ``reward_terms`` order, then 1.0 if the world diverged (else 0.0), then its
         episode step."""
-        return self._world_info[world].tolist()
+        return self.info_values[world].tolist()
 
     # ---------------------------------------------------------------------------------- reset
     def reset(self, worlds: Optional[Sequence[int] | np.ndarray] = None) -> np.ndarray:

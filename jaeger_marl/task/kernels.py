@@ -97,7 +97,7 @@ class TaskArrays(NamedTuple):
     term_values: np.ndarray  # [terms, N] weighted
     reward: np.ndarray  # [N]
     episode_return: np.ndarray
-    world_info: np.ndarray  # [N, active terms + 2] the active term values, diverged, step (infos)
+    info_values: np.ndarray  # [N, active terms + 2] the active term values, diverged, step (infos)
     active_rows: np.ndarray  # [active terms] their rows of term_values
     # Constants
     pose_mode: bool
@@ -211,14 +211,15 @@ def after_reset(holder, ids, amplitude_scale, hold_upper):
 
 @njit(cache=True, inline="always")
 def _record_info(t, worlds):
-    """Each world's info values in one row: a one-world front-end's info dict is then one
-    ``tolist`` of it, where reading the values one by one cost several µs after a physics step."""
+    """Each world's info values in one row, which every front-end reads: a one-world info dict is
+    then one ``tolist`` of it, where reading the values one by one cost several µs after a physics
+    step, and the TorchRL env's info leaves are column copies of it."""
     active = t.active_rows.shape[0]
     for w in worlds:
         for i in range(active):
-            t.world_info[w, i] = t.term_values[t.active_rows[i], w]
-        t.world_info[w, active] = t.diverged[w]
-        t.world_info[w, active + 1] = t.steps[w]
+            t.info_values[w, i] = t.term_values[t.active_rows[i], w]
+        t.info_values[w, active] = t.diverged[w]
+        t.info_values[w, active + 1] = t.steps[w]
 
 
 # The passes below take the whole TaskArrays once and loop over the worlds inside: a call per
