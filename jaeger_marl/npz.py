@@ -24,9 +24,17 @@ class NpzFields:
             raise ValueError(f"{self._path}: field {name!r} cannot be read ({exc}); store it as "
                              f"a plain numeric or string array") from None
 
-    def names(self, field: str) -> tuple[str, ...]:
-        """A text field, flattened into names (bytes decoded)."""
-        return self._text(field, self[field])
+    def names(self, field: str, ndim: int | None = None) -> tuple[str, ...]:
+        """A text field, flattened into names (bytes decoded); ``ndim``: the dimensions it must have."""
+        array = self[field]
+        if ndim is not None and array.ndim != ndim:
+            raise ValueError(f"{self._path}: field {field!r} must be {ndim}-D, got shape {array.shape}")
+        if array.dtype.kind not in "US":
+            raise ValueError(f"{self._path}: {field} must hold text, got dtype {array.dtype}")
+        try:
+            return tuple(v.decode() if isinstance(v, bytes) else v for v in array.reshape(-1).tolist())
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{self._path}: {field} is not UTF-8 text ({exc})") from None
 
     def name(self, field: str) -> str:
         """A text field holding exactly one name (a 0-d or one-element array)."""
@@ -34,14 +42,6 @@ class NpzFields:
         if len(names) != 1:
             raise ValueError(f"{self._path}: {field} must be one name, got {list(names)[:4]}")
         return names[0]
-
-    def _text(self, field: str, array: np.ndarray) -> tuple[str, ...]:
-        if array.dtype.kind not in "US":
-            raise ValueError(f"{self._path}: {field} must hold text, got dtype {array.dtype}")
-        try:
-            return tuple(v.decode() if isinstance(v, bytes) else v for v in array.reshape(-1).tolist())
-        except UnicodeDecodeError as exc:
-            raise ValueError(f"{self._path}: {field} is not UTF-8 text ({exc})") from None
 
 
 @contextmanager

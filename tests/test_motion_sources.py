@@ -322,6 +322,9 @@ def test_joint_npz_names_may_be_bytes_but_must_be_text(tmp_path):
     np.savez(path, positions=np.zeros((5, 1, 3)), fps=30.0, joint_names=np.array([7]))
     with pytest.raises(ValueError, match="clip.npz: joint_names must hold text, got dtype int64"):
         load_joint_npz(path)
+    np.savez(path, positions=np.zeros((5, 1, 3)), fps=30.0, joint_names=np.array([["Pelvis"]]))
+    with pytest.raises(ValueError, match=r"clip.npz: field 'joint_names' must be 1-D, got shape \(1, 1\)"):
+        load_joint_npz(path)
 
 
 def test_a_broken_cached_wheel_is_deleted_with_a_clear_error(tmp_path):

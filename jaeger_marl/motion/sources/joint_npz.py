@@ -21,10 +21,8 @@ FIELDS = ("positions", "fps", "joint_names")
 def load_joint_npz(path: str | Path, mapping: Mapping[str, str] | None = None) -> HumanMotion:
     path = Path(path)
     with open_npz(path, "joint-position file", FIELDS) as data:
-        positions, fps, names = (data[k] for k in FIELDS)
-        if names.ndim != 1:
-            raise ValueError(f"{path}: field 'joint_names' must be 1-D, got shape {names.shape}")
-        joint_names = list(data.names("joint_names"))  # str or bytes
+        positions, fps = data["positions"], data["fps"]
+        joint_names = list(data.names("joint_names", ndim=1))  # str or bytes
     if not (np.issubdtype(positions.dtype, np.floating) or np.issubdtype(positions.dtype, np.integer)):
         raise ValueError(f"{path}: field 'positions' must be real numbers, got dtype {positions.dtype}")
     if np.size(fps) != 1 or not np.issubdtype(np.asarray(fps).dtype, np.number):
