@@ -39,6 +39,21 @@ FLAGS = ("done", "terminated", "truncated")
 _new_tensordict = getattr(TensorDict, "_new_unsafe", TensorDict)
 
 
+def copied_views(array: np.ndarray, views, device: torch.device) -> list[torch.Tensor]:
+    """``array[view]`` for each view (``...`` for all of it), views of one copy of ``array`` on
+    ``device``: a copy, since the task reuses its buffers and collectors keep what we return.
+    numpy copies and indexes. torch's copy of a large array wakes its thread pool, whose threads
+    then spin on the cores MuJoCo's pool is stepping on (the throughput benchmark's h1 row at
+    N = 64 and 2 threads went from 10,378 to 13,520 steps/s when the copies moved to numpy), and
+    a numpy index and ``from_numpy`` cost a third of a torch index. Off the CPU, one transfer per
+    array, indexed there."""
+    copy = np.array(array)
+    if device.type == "cpu":
+        return [torch.from_numpy(copy[view]) for view in views]
+    whole = torch.from_numpy(copy).to(device)
+    return [whole[view] for view in views]
+
+
 class HumanoidWbcTorchEnv(EnvBase):
     """``num_worlds`` humanoids stepped together; ``config`` keys are TaskConfig fields."""
 
@@ -59,14 +74,20 @@ class HumanoidWbcTorchEnv(EnvBase):
         # Staging (float32) for the reward terms [N, terms] and the per-world scalars (the info
         # scalars, then each group's reward); bool for the done / terminated / truncated flags of
         # the root and of each group. Every leaf gets its own rows: an in-place edit of one
-        # group's reward or flags (reward shaping) must not change another's.
+        # group's reward or flags (reward shaping) must not change another's. The leaves of a
+        # staged array are views of one copy of it, taken with these indices.
+        k = len(self._info_scalars)
         self._terms = np.zeros((num_worlds, len(self.reward_term_names)), dtype=np.float32)
-        self._scalars = np.zeros((len(self._info_scalars) + len(GROUPS), num_worlds), dtype=np.float32)
-        self._flags = np.zeros((3, 1 + len(GROUPS), num_worlds), dtype=bool)
+        self._scalars = np.zeros((k + len(GROUPS), num_worlds), dtype=np.float32)
+        self._scalar_views = (*range(k), *(np.s_[k + i, :, None, None] for i in range(len(GROUPS))))
+        self._flags = np.zeros((len(FLAGS), 1 + len(GROUPS), num_worlds), dtype=bool)
+        self._flag_views = (*(np.s_[f, 0, :, None] for f in range(len(FLAGS))),  # the root's [N, 1]
+                            *(np.s_[f, 1 + i, :, None, None]  # each group's [N, 1, 1]
+                              for i in range(len(GROUPS)) for f in range(len(FLAGS))))
         self._group_batch = torch.Size((num_worlds, 1))
         self._make_specs()
         # Input keys that a step's following root does not carry over: what a reset output holds
-        # (every observation and done key) and the rewards
+        # (every observation and done key) and the rewards, i.e. every key of a step output
         self._not_carried = {*self.full_observation_spec.keys(True, True),
                              *self.full_done_spec.keys(True, True), *self.reward_keys}
 
@@ -103,19 +124,12 @@ class HumanoidWbcTorchEnv(EnvBase):
         """``{term name: values[..., k]}`` for an ``("info", "reward_terms")`` tensor of any batch."""
         return dict(zip(self.reward_term_names, values.unbind(-1)))
 
-    def _tensor(self, array: np.ndarray) -> torch.Tensor:
-        """A copy, since the task reuses its buffers and collectors keep what we return. numpy
-        makes it: torch's copy of a large array wakes its thread pool, whose threads then spin on
-        the cores MuJoCo's pool is stepping on (the throughput benchmark's h1 row at N = 64 and 2
-        threads went from 10,378 to 13,520 steps/s when the copies moved to numpy)."""
-        out = torch.from_numpy(np.array(array))
-        return out if self.device.type == "cpu" else out.to(self.device)
-
-    def _output(self, with_reward: bool) -> TensorDictBase:
-        """Every world's observations, flags, reward and infos. Per-world scalars are gathered into
+    def _leaves(self) -> tuple[dict, dict[str, dict], dict[str, torch.Tensor]]:
+        """Every world's outputs: the root's entries (state, infos, flags), each group's
+        (observation, flags) and each group's reward. Per-world scalars are gathered into
         arrays that are copied once each, the leaves being views of them: a step's fixed cost is
         per array and per leaf."""
-        t, n, k = self.task, self.num_worlds, len(self._info_scalars)
+        t, k, device = self.task, len(self._info_scalars), self.device
         values, terms = t.info_values, len(self.reward_term_names)  # the terms, diverged, the step
         self._terms[:] = values[:, :terms]
         scalars, flags = self._scalars, self._flags
@@ -124,18 +138,31 @@ class HumanoidWbcTorchEnv(EnvBase):
         np.logical_or(t.terminated, t.truncated, out=flags[0, 0])
         flags[1, 0], flags[2, 0] = t.terminated, t.truncated
         flags[:, 1:] = flags[:, :1]  # both groups share the episode's flags, each in its own rows
-        scalars, flags = self._tensor(scalars), self._tensor(flags)
-        info = dict(zip(self._info_scalars, scalars[:k]), reward_terms=self._tensor(self._terms))
-        out = {"state": self._tensor(t.state), "info": info,
-               **dict(zip(FLAGS, flags[:, 0, :, None]))}  # [N, 1] each
+        scalars = copied_views(scalars, self._scalar_views, device)
+        flags = copied_views(flags, self._flag_views, device)  # the root's three, then each group's
+        flags = [dict(zip(FLAGS, flags[i:i + len(FLAGS)])) for i in range(0, len(flags), len(FLAGS))]
+        [terms], [state] = (copied_views(a, [...], device) for a in (self._terms, t.state))
+        root = {"state": state, "info": dict(zip(self._info_scalars, scalars), reward_terms=terms),
+                **flags[0]}
         windows = {"upper": t.upper_obs, "lower": t.lower_obs}
-        for i, g in enumerate(GROUPS):
-            group = {"observation": self._tensor(windows[g]).unsqueeze(1),
-                     **dict(zip(FLAGS, flags[:, 1 + i, :, None, None]))}  # [N, 1, 1] each
-            if with_reward:
-                group["reward"] = scalars[k + i].view(n, 1, 1)
-            out[g] = _new_tensordict(group, batch_size=self._group_batch, device=self.device)
-        return _new_tensordict(out, batch_size=self.batch_size, device=self.device)
+        groups = {g: {"observation": copied_views(windows[g], [np.s_[:, None]], device)[0],  # [N, 1, obs]
+                      **flags[1 + i]} for i, g in enumerate(GROUPS)}
+        return root, groups, dict(zip(GROUPS, scalars[k:]))
+
+    def _tensordict(self, leaves: tuple, with_reward: bool) -> TensorDictBase:
+        """An output of ``_leaves()``. Two outputs of the same leaves share only the leaves, as
+        TorchRL's ``step_mdp`` shares them: every node is new."""
+        root, groups, rewards = leaves
+        new = lambda entries, batch: _new_tensordict(entries, batch_size=batch, device=self.device,
+                                                     nested=False)
+        out = dict(root, info=new(root["info"], self.batch_size))
+        for g, entries in groups.items():
+            out[g] = new(dict(entries, reward=rewards[g]) if with_reward else entries, self._group_batch)
+        return new(out, self.batch_size)
+
+    def _output(self, with_reward: bool) -> TensorDictBase:
+        """Every world's observations, flags, infos and (``with_reward``) rewards."""
+        return self._tensordict(self._leaves(), with_reward)
 
     def _reset(self, tensordict: Optional[TensorDictBase] = None, **kwargs) -> TensorDictBase:
         """All worlds, or those flagged by any of the reset keys given (the root's ``"_reset"``
@@ -150,6 +177,11 @@ class HumanoidWbcTorchEnv(EnvBase):
         return self._output(with_reward=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self._advance(tensordict)
+        return self._output(with_reward=True)
+
+    def _advance(self, tensordict: TensorDictBase) -> None:
+        """Check both groups' actions and step the task with them."""
         for g, joints, expected in self._action_layout:
             action = tensordict.get((g, "action"), None)
             if action is None:
@@ -165,7 +197,6 @@ class HumanoidWbcTorchEnv(EnvBase):
             if not bad:  # some other error: let it through as raised
                 raise
             raise ValueError(f"({bad[0]!r}, 'action'): contains NaN or inf") from None
-        return self._output(with_reward=True)
 
     def _step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
         if not self.has_own_step_and_reset(tensordict):
@@ -197,29 +228,32 @@ class HumanoidWbcTorchEnv(EnvBase):
         if tensordict.device != self.device:
             tensordict = tensordict.to(self.device)
         preset = tensordict.get("next", None)
-        step = self._step(tensordict)
+        self._advance(tensordict)
+        leaves = self._leaves()
+        step = self._tensordict(leaves, with_reward=True)
         root = tensordict if preset is None else tensordict.exclude("next")
+        renewed = frozenset()  # the primed keys the policy wrote under "next"
         if preset is not None:  # the env's own outputs win, as in EnvBase.step
-            step.update(preset.exclude(*step.keys(True, True)))
-        stepped = set(step.keys(True, True))
-        for key in primed.difference(stepped):  # TensorDictPrimer's step: carried if not renewed
+            written = preset.exclude(*self._not_carried)
+            step.update(written)  # what is not primed stays under "next" only
+            renewed = primed.intersection(written.keys(True, True))
+        for key in primed.difference(renewed):  # TensorDictPrimer's step: carried if not renewed
             step.set(key, root.get(key))
-        undeclared = stepped.difference(self._not_carried, primed)  # they stay under "next" only
         carried = [(key, root.get(key)) for key in root.keys(True, True)
                    if key not in self._not_carried and key not in primed]
+        successors = [(key, step.get(key)) for key in primed]
         tensordict.set("next", step)
         finished = np.flatnonzero(self._flags[0, 0])  # the step's done flags, before a reset restages them
         if finished.size == 0:
-            following = step.exclude(*self.reward_keys, *undeclared)
-            for key, value in carried:
+            following = self._tensordict(leaves, with_reward=False)
+            for key, value in successors + carried:
                 following.set(key, value)
             return tensordict, following
         done = step.get("done").view(-1)
         self.task.reset(finished)
         following = self._output(with_reward=False)
-        carried += [(key, step.get(key)) for key in primed]
         everyone = finished.size == self.num_worlds  # TorchRL then merges by update: kept as they are
-        for key, value in carried:
+        for key, value in successors + carried:
             if key in primed or not everyone:
                 value = value.masked_fill(done.view(-1, *[1] * (value.ndim - 1)), 0)
             following.set(key, value)

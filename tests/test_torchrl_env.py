@@ -11,7 +11,7 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 
 from jaeger_marl.envs import humanoid_wbc_v0
 from jaeger_marl.envs.gym_single import HumanoidWbcGymEnv
-from jaeger_marl.envs.torchrl_env import HumanoidWbcTorchEnv
+from jaeger_marl.envs.torchrl_env import HumanoidWbcTorchEnv, copied_views
 
 GROUPS = ("upper", "lower")
 # No random draw changes an episode: nominal dynamics, "stand still" commands, upper body held.
@@ -130,6 +130,29 @@ def test_each_group_has_its_own_reward_and_flags(envs):
     nxt["upper", "done"] |= True
     torch.testing.assert_close(nxt["lower", "reward"], lower_reward, rtol=0, atol=0)
     assert (nxt["done"] == root_done).all() and not nxt["lower", "done"].any()
+
+
+def test_output_leaves_off_the_cpu_are_the_cpu_leaves(envs):
+    """The leaves are views of one copy per staged array. On the CPU numpy takes the views; off
+    it, torch takes the same views of one transfer (checked here on torch's meta device, which has
+    shapes but no values): the same shapes and dtypes, and torch's indexing gives numpy's values."""
+    env = envs(num_worlds=3, seed=0)
+    env.step(env.reset().update(group_actions(env, np.random.default_rng(0))))
+    staged = [(env._scalars, env._scalar_views), (env._flags, env._flag_views),
+              (env.task.lower_obs, [np.s_[:, None]]), (env.task.state, [...])]
+    for array, views in staged:
+        on_cpu = copied_views(array, views, torch.device("cpu"))
+        off_cpu = copied_views(array, views, torch.device("meta"))
+        whole = torch.from_numpy(np.array(array))
+        for view, cpu, meta in zip(views, on_cpu, off_cpu, strict=True):
+            assert meta.device.type == "meta" and (meta.shape, meta.dtype) == (cpu.shape, cpu.dtype)
+            assert torch.equal(whole[view], cpu) and cpu.is_contiguous()
+        starts = [leaf.data_ptr() for leaf in on_cpu]
+        assert max(starts) - min(starts) < array.nbytes  # views of one block the array's size
+        kept = [leaf.clone() for leaf in on_cpu]
+        array[...] = 1  # the task's buffers change on the next step: the leaves are a copy
+        assert all(torch.equal(leaf, before) for leaf, before in zip(on_cpu, kept))
+        assert not all(leaf.all() for leaf in on_cpu)
 
 
 def test_done_flags_follow_the_task(envs):
