@@ -12,6 +12,7 @@ only the flagged worlds. Needs the ``[train]`` extra.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any, Optional
 
 from jaeger_marl import MissingExtra
@@ -34,9 +35,10 @@ GROUPS = ("upper", "lower")
 FLAGS = ("done", "terminated", "truncated")
 
 # TensorDict's public constructor checks every leaf's shape and device, about 30 µs for one of
-# our outputs. The leaves here are built to the specs (tests check them against check_env_specs),
-# so outputs use the unchecked constructor that TorchRL's own envs use, where tensordict has it.
-_new_tensordict = getattr(TensorDict, "_new_unsafe", TensorDict)
+# our outputs. The leaves here are built to the specs (tests check them against check_env_specs)
+# and the nodes bottom-up, so outputs use the unchecked constructor that TorchRL's own envs use,
+# without its per-entry test for a dict to nest.
+_new_tensordict = partial(TensorDict._new_unsafe, nested=False)
 
 
 def copied_views(array: np.ndarray, views, device: torch.device) -> list[torch.Tensor]:
@@ -153,8 +155,7 @@ class HumanoidWbcTorchEnv(EnvBase):
         """An output of ``_leaves()``. Two outputs of the same leaves share only the leaves, as
         TorchRL's ``step_mdp`` shares them: every node is new."""
         root, groups, rewards = leaves
-        new = lambda entries, batch: _new_tensordict(entries, batch_size=batch, device=self.device,
-                                                     nested=False)
+        new = lambda entries, batch: _new_tensordict(entries, batch_size=batch, device=self.device)
         out = dict(root, info=new(root["info"], self.batch_size))
         for g, entries in groups.items():
             out[g] = new(dict(entries, reward=rewards[g]) if with_reward else entries, self._group_batch)
