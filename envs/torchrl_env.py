@@ -13,7 +13,7 @@ only the flagged worlds. Needs the ``[train]`` extra.
 from __future__ import annotations
 
 from functools import partial
-from typing import Any, Optional
+from typing import Any, NamedTuple, Optional, Sequence
 
 from jaeger_marl import MissingExtra
 
@@ -41,19 +41,27 @@ FLAGS = ("done", "terminated", "truncated")
 _new_tensordict = partial(TensorDict._new_unsafe, nested=False)
 
 
-def copied_views(array: np.ndarray, views, device: torch.device) -> list[torch.Tensor]:
-    """``array[view]`` for each view (``...`` for all of it), views of one copy of ``array`` on
-    ``device``: a copy, since the task reuses its buffers and collectors keep what we return.
-    numpy copies and indexes. torch's copy of a large array wakes its thread pool, whose threads
-    then spin on the cores MuJoCo's pool is stepping on (the throughput benchmark's h1 row at
-    N = 64 and 2 threads went from 10,378 to 13,520 steps/s when the copies moved to numpy), and
-    a numpy index and ``from_numpy`` cost a third of a torch index. Off the CPU, one transfer per
-    array, indexed there."""
+def copied_views(array: np.ndarray, views: Sequence[Any], device: torch.device) -> list[torch.Tensor]:
+    """``[copy[view] for view in views]`` on ``device``, where ``copy`` is one copy of ``array``
+    (``...`` as a view for all of it): the task reuses its buffers and collectors keep what we
+    return. Off the CPU, the copy is moved once and indexed there."""
+    # numpy copies and indexes: torch's copy of a large array wakes its thread pool, whose threads
+    # then spin on the cores MuJoCo's pool is stepping on (the throughput benchmark's h1 row at
+    # N = 64 and 2 threads went from 10,378 to 13,520 steps/s when the copies moved to numpy), and
+    # a numpy index plus from_numpy costs a third of a torch index.
     copy = np.array(array)
     if device.type == "cpu":
         return [torch.from_numpy(copy[view]) for view in views]
     whole = torch.from_numpy(copy).to(device)
     return [whole[view] for view in views]
+
+
+class _Leaves(NamedTuple):
+    """Every world's outputs as tensors, before they are put into tensordicts."""
+
+    root: dict  # state, info (a dict of its leaves) and the episode flags
+    groups: dict[str, dict]  # each group's observation and flags
+    rewards: dict[str, torch.Tensor]  # each group's reward
 
 
 class HumanoidWbcTorchEnv(EnvBase):
@@ -126,11 +134,9 @@ class HumanoidWbcTorchEnv(EnvBase):
         """``{term name: values[..., k]}`` for an ``("info", "reward_terms")`` tensor of any batch."""
         return dict(zip(self.reward_term_names, values.unbind(-1)))
 
-    def _leaves(self) -> tuple[dict, dict[str, dict], dict[str, torch.Tensor]]:
-        """Every world's outputs: the root's entries (state, infos, flags), each group's
-        (observation, flags) and each group's reward. Per-world scalars are gathered into
-        arrays that are copied once each, the leaves being views of them: a step's fixed cost is
-        per array and per leaf."""
+    def _leaves(self) -> _Leaves:
+        """Every world's outputs. Per-world scalars are gathered into arrays that are copied once
+        each, the leaves being views of them: a step's fixed cost is per array and per leaf."""
         t, k, device = self.task, len(self._info_scalars), self.device
         values, terms = t.info_values, len(self.reward_term_names)  # the terms, diverged, the step
         self._terms[:] = values[:, :terms]
@@ -140,30 +146,32 @@ class HumanoidWbcTorchEnv(EnvBase):
         np.logical_or(t.terminated, t.truncated, out=flags[0, 0])
         flags[1, 0], flags[2, 0] = t.terminated, t.truncated
         flags[:, 1:] = flags[:, :1]  # both groups share the episode's flags, each in its own rows
-        scalars = copied_views(scalars, self._scalar_views, device)
-        flags = copied_views(flags, self._flag_views, device)  # the root's three, then each group's
-        flags = [dict(zip(FLAGS, flags[i:i + len(FLAGS)])) for i in range(0, len(flags), len(FLAGS))]
-        [terms], [state] = (copied_views(a, [...], device) for a in (self._terms, t.state))
-        root = {"state": state, "info": dict(zip(self._info_scalars, scalars), reward_terms=terms),
-                **flags[0]}
+        per_world = copied_views(scalars, self._scalar_views, device)
+        flag_leaves = copied_views(flags, self._flag_views, device)  # the root's three, then each group's
+        owner_flags = [dict(zip(FLAGS, flag_leaves[i:i + len(FLAGS)]))
+                       for i in range(0, len(flag_leaves), len(FLAGS))]
+        [term_leaf], [state] = (copied_views(a, [...], device) for a in (self._terms, t.state))
+        info = dict(zip(self._info_scalars, per_world[:k]), reward_terms=term_leaf)
         windows = {"upper": t.upper_obs, "lower": t.lower_obs}
         groups = {g: {"observation": copied_views(windows[g], [np.s_[:, None]], device)[0],  # [N, 1, obs]
-                      **flags[1 + i]} for i, g in enumerate(GROUPS)}
-        return root, groups, dict(zip(GROUPS, scalars[k:]))
+                      **owner_flags[1 + i]} for i, g in enumerate(GROUPS)}
+        return _Leaves({"state": state, "info": info, **owner_flags[0]}, groups,
+                       dict(zip(GROUPS, per_world[k:])))
 
-    def _tensordict(self, leaves: tuple, with_reward: bool) -> TensorDictBase:
-        """An output of ``_leaves()``. Two outputs of the same leaves share only the leaves, as
+    def _assemble(self, leaves: _Leaves, with_reward: bool) -> TensorDictBase:
+        """An output made of ``leaves``. Two outputs of the same leaves share only the leaves, as
         TorchRL's ``step_mdp`` shares them: every node is new."""
-        root, groups, rewards = leaves
         new = lambda entries, batch: _new_tensordict(entries, batch_size=batch, device=self.device)
-        out = dict(root, info=new(root["info"], self.batch_size))
-        for g, entries in groups.items():
-            out[g] = new(dict(entries, reward=rewards[g]) if with_reward else entries, self._group_batch)
+        out = dict(leaves.root, info=new(leaves.root["info"], self.batch_size))
+        for g, entries in leaves.groups.items():
+            if with_reward:
+                entries = dict(entries, reward=leaves.rewards[g])
+            out[g] = new(entries, self._group_batch)
         return new(out, self.batch_size)
 
     def _output(self, with_reward: bool) -> TensorDictBase:
         """Every world's observations, flags, infos and (``with_reward``) rewards."""
-        return self._tensordict(self._leaves(), with_reward)
+        return self._assemble(self._leaves(), with_reward)
 
     def _reset(self, tensordict: Optional[TensorDictBase] = None, **kwargs) -> TensorDictBase:
         """All worlds, or those flagged by any of the reset keys given (the root's ``"_reset"``
@@ -231,14 +239,14 @@ class HumanoidWbcTorchEnv(EnvBase):
         preset = tensordict.get("next", None)
         self._advance(tensordict)
         leaves = self._leaves()
-        step = self._tensordict(leaves, with_reward=True)
+        step = self._assemble(leaves, with_reward=True)
         root = tensordict if preset is None else tensordict.exclude("next")
-        renewed = frozenset()  # the primed keys the policy wrote under "next"
+        stepped = self._not_carried  # the step output's keys: the env's, then what the policy wrote
         if preset is not None:  # the env's own outputs win, as in EnvBase.step
             written = preset.exclude(*self._not_carried)
             step.update(written)  # what is not primed stays under "next" only
-            renewed = primed.intersection(written.keys(True, True))
-        for key in primed.difference(renewed):  # TensorDictPrimer's step: carried if not renewed
+            stepped = stepped.union(written.keys(True, True))
+        for key in primed.difference(stepped):  # TensorDictPrimer's step: carried if not renewed
             step.set(key, root.get(key))
         carried = [(key, root.get(key)) for key in root.keys(True, True)
                    if key not in self._not_carried and key not in primed]
@@ -246,7 +254,7 @@ class HumanoidWbcTorchEnv(EnvBase):
         tensordict.set("next", step)
         finished = np.flatnonzero(self._flags[0, 0])  # the step's done flags, before a reset restages them
         if finished.size == 0:
-            following = self._tensordict(leaves, with_reward=False)
+            following = self._assemble(leaves, with_reward=False)
             for key, value in successors + carried:
                 following.set(key, value)
             return tensordict, following

@@ -134,8 +134,9 @@ def test_each_group_has_its_own_reward_and_flags(envs):
 
 def test_output_leaves_off_the_cpu_are_the_cpu_leaves(envs):
     """The leaves are views of one copy per staged array. On the CPU numpy takes the views; off
-    it, torch takes the same views of one transfer (checked here on torch's meta device, which has
-    shapes but no values): the same shapes and dtypes, and torch's indexing gives numpy's values."""
+    it, torch takes the same views of one transfer (checked on torch's meta device, which has
+    shapes but no values): the same shapes, dtypes and layout, and torch's indexing of the copy
+    gives numpy's values. The leaves are a copy: changing the task's buffers changes none."""
     env = envs(num_worlds=3, seed=0)
     env.step(env.reset().update(group_actions(env, np.random.default_rng(0))))
     staged = [(env._scalars, env._scalar_views), (env._flags, env._flag_views),
@@ -146,13 +147,13 @@ def test_output_leaves_off_the_cpu_are_the_cpu_leaves(envs):
         whole = torch.from_numpy(np.array(array))
         for view, cpu, meta in zip(views, on_cpu, off_cpu, strict=True):
             assert meta.device.type == "meta" and (meta.shape, meta.dtype) == (cpu.shape, cpu.dtype)
-            assert torch.equal(whole[view], cpu) and cpu.is_contiguous()
+            assert cpu.is_contiguous() and meta.is_contiguous() and torch.equal(whole[view], cpu)
         starts = [leaf.data_ptr() for leaf in on_cpu]
-        assert max(starts) - min(starts) < array.nbytes  # views of one block the array's size
+        assert max(starts) - min(starts) < array.nbytes  # the views of one block (several views)
         kept = [leaf.clone() for leaf in on_cpu]
-        array[...] = 1  # the task's buffers change on the next step: the leaves are a copy
+        assert any((leaf != 1).any() for leaf in kept)
+        array[...] = 1  # into the task's and env's own buffers (the env is not stepped again)
         assert all(torch.equal(leaf, before) for leaf, before in zip(on_cpu, kept))
-        assert not all(leaf.all() for leaf in on_cpu)
 
 
 def test_done_flags_follow_the_task(envs):
