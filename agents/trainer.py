@@ -189,12 +189,18 @@ class MappoRun:
             "training_stats": TrainingStats(self.env.base_env.reward_term_names),
             "finite_guard": FiniteGuard(self.policy.modules(), RESTART_LOWER),  # before anything saves
             "curriculum": curriculum,
-            "checkpointer": Checkpointer(self, cfg.run.checkpoint_every_frames),
         }
-        if cfg.run.max_minutes > 0:
-            self.hooks["wall_clock_budget"] = WallClockBudget(self, cfg.run.max_minutes)
         for name, hook in self.hooks.items():
             hook.register(self.trainer, name=name)
+        # The savers join the loop when training starts, after the hooks a user registers: run
+        # last in post_steps, they save what every hook left after its batch.
+        self._savers = {"checkpointer": Checkpointer(self, cfg.run.checkpoint_every_frames)}
+        if cfg.run.max_minutes > 0:
+            self._savers["wall_clock_budget"] = WallClockBudget(self, cfg.run.max_minutes)
+        self.hooks.update(self._savers)
+        # A resumed run's saved states of the hooks a user registers after construction
+        # (register_hook restores each; train() refuses to start while any is left)
+        self._pending_hook_states: dict[str, dict] = {}
         if saved is not None:
             self._restore(saved)
 
@@ -218,6 +224,8 @@ class MappoRun:
             raise ValueError(f"a hook named {name!r} is already registered")
         self.hooks[name] = hook
         hook.register(self.trainer, name=name)
+        if name in self._pending_hook_states:  # resumed: the hook continues from its saved state
+            hook.load_state_dict(self._pending_hook_states.pop(name))
 
     # ----------------------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
@@ -233,6 +241,8 @@ class MappoRun:
             "env": self.env.base_env.task.state_dict(),
             "hooks": {k: h.state_dict() for k, h in self.hooks.items()},
             "torch_rng": torch.get_rng_state(),
+            # on a GPU the policy samples its actions from the CUDA generators
+            "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_initialized() else None,
         }
 
     def save_checkpoint(self) -> Path:
@@ -252,12 +262,24 @@ class MappoRun:
         c._carrier.update_(state["collector"]["carrier"])
         self.env.base_env.task.load_state_dict(state["env"])
         for name, hook_state in state["hooks"].items():
-            self.hooks[name].load_state_dict(hook_state)
+            if name in self.hooks:
+                self.hooks[name].load_state_dict(hook_state)
+            else:  # a hook of the user's: register_hook restores it
+                self._pending_hook_states[name] = hook_state
         self.hooks["checkpointer"]._last = self.trainer.collected_frames
         torch.set_rng_state(state["torch_rng"])
+        if state.get("cuda_rng") is not None:  # checkpoints before it was saved have none
+            torch.cuda.set_rng_state_all(state["cuda_rng"])
         self.logger.truncate_after(self.trainer.collected_frames)
 
     def train(self) -> None:
+        if self._pending_hook_states:  # training on would write a checkpoint without their state
+            raise ValueError(f"{self.checkpoint_path} holds the state of hook(s) "
+                             f"{sorted(self._pending_hook_states)}, which this resumed run has not "
+                             "registered: register each with run.register_hook(name, hook) before train()")
+        for name, saver in self._savers.items():
+            saver.register(self.trainer, name=name)
+        self._savers = {}  # registered once, should train() be called again
         self.trainer.train()
 
     def close(self) -> None:

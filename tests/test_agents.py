@@ -15,6 +15,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import step_mdp
+from torchrl.trainers import TrainerHookBase
 
 from jaeger_marl.agents.config import TrainConfig, load_config
 from jaeger_marl.agents.evaluate import ROOT_METRICS, evaluate
@@ -315,6 +316,57 @@ def test_an_existing_run_is_never_overwritten(tmp_path):
         MappoRun(tiny_config("run.total_frames=64"), tmp_path / "a", progress_bar=False)
     after = {p.name: p.read_bytes() for p in (tmp_path / "a").rglob("*") if p.is_file()}
     assert after == before
+
+
+class _CountingHook(TrainerHookBase):
+    """A user's hook with state: how many batches it has seen (at post_steps, as the savers)."""
+
+    def __init__(self):
+        self.batches = 0
+
+    def __call__(self):
+        self.batches += 1
+
+    def register(self, trainer, name):
+        trainer.register_op("post_steps", self)
+
+    def state_dict(self):
+        return {"batches": self.batches}
+
+    def load_state_dict(self, state):
+        self.batches = state["batches"]
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_a_resumed_run_restores_the_hooks_registered_after_construction(tmp_path):
+    """A hook registered with register_hook runs before the checkpointer of its stage, so a
+    checkpoint holds what it counted in that batch. A resumed run gives it that state when it is
+    registered again, and refuses to train without it (its next checkpoint would lose it)."""
+    cfg = tiny_config("run.total_frames=192", "run.checkpoint_every_frames=64")
+    run = MappoRun(cfg, tmp_path / "a", progress_bar=False)
+    run.register_hook("counter", counting := _CountingHook())
+    def stop_after_two(batch):
+        if run.trainer.collected_frames >= 128:
+            raise _Stop
+    run.trainer.register_op("post_steps_log", stop_after_two)  # after the checkpoint of 128 frames
+    with pytest.raises(_Stop):
+        run.train()
+    run.close()
+    saved = torch.load(tmp_path / "a" / "checkpoints" / "last.pt", weights_only=False)
+    assert counting.batches == 2 and saved["hooks"]["counter"] == {"batches": 2}
+
+    resumed = MappoRun(cfg, tmp_path / "a", progress_bar=False, resume=True)
+    with pytest.raises(ValueError, match=r"last.pt holds the state of hook\(s\) \['counter'\].*register_hook"):
+        resumed.train()
+    resumed.register_hook("counter", again := _CountingHook())
+    assert again.batches == 2
+    resumed.train()
+    resumed.close()
+    saved = torch.load(tmp_path / "a" / "checkpoints" / "last.pt", weights_only=False)
+    assert again.batches == 3 and saved["hooks"]["counter"] == {"batches": 3}
 
 
 def test_a_checkpoint_from_before_a_new_setting_still_resumes(tmp_path):
