@@ -164,6 +164,9 @@ def test_bvh_reader_positions_units_and_axes(tmp_path):
     np.testing.assert_allclose(metres.positions[0, 0], [0, 90, 0])
     as_text = load_bvh(path, scale="0.01")  # a number given on the command line is text
     np.testing.assert_allclose(as_text.positions, motion.positions)
+    marked = tmp_path / "marked.bvh"  # as Windows exporters write it: a UTF-8 byte-order mark first
+    marked.write_bytes(b"\xef\xbb\xbf" + BVH.encode())
+    np.testing.assert_array_equal(load_bvh(marked).positions, motion.positions)
 
 
 def test_bvh_errors_name_the_file(tmp_path):
@@ -224,8 +227,11 @@ def test_amass_needs_the_user_smpl_files(tmp_path):
     stored_as_bytes = tmp_path / "bytes_gender.npz"  # as some AMASS files store it
     np.savez(stored_as_bytes, poses=np.zeros((5, 156)), trans=np.zeros((5, 3)), betas=np.zeros(16),
              gender=np.array(b"female"), mocap_framerate=np.array(120.0))
-    with pytest.raises(FileNotFoundError, match=r"smplh/SMPLH_FEMALE\.npz"):
+    with pytest.raises(FileNotFoundError, match=r"smplh/SMPLH_FEMALE\.npz.*--smpl-gender"):
         load_amass(stored_as_bytes, tmp_path / "models")
+    # one model for every file, e.g. the neutral one when only that is at hand
+    with pytest.raises(FileNotFoundError, match=r"smplh/SMPLH_NEUTRAL\.npz"):
+        load_motion(stored_as_bytes, smpl_model_dir=tmp_path / "models", smpl_gender="neutral")
 
 
 def test_amass_without_smplx_names_the_extra(tmp_path, monkeypatch):

@@ -96,6 +96,12 @@ def test_retarget_errors_exit_2_without_writing(tmp_path, capsys):
     mapping.write_text('{"Hips": "Pelvis"}')
     assert main(["retarget", str(clip), "--mapping", str(mapping), "--out", str(out)]) == 2
     assert "clip.npy: a joint mapping applies to" in capsys.readouterr().err
+    amass = tmp_path / "amass.npz"  # a female body: --smpl-gender picks another model for it
+    np.savez(amass, poses=np.zeros((5, 156)), trans=np.zeros((5, 3)), betas=np.zeros(16),
+             gender=np.array("female"), mocap_framerate=np.array(120.0))
+    assert main(["retarget", str(amass), "--smpl-model-dir", str(tmp_path), "--smpl-gender", "neutral",
+                 "--out", str(out)]) == 2
+    assert "smplh/SMPLH_NEUTRAL.npz" in capsys.readouterr().err
     from jaeger_marl.motion.mlp import default_weights_path
 
     other = default_weights_path("h1_2")  # the weights of another robot name their file

@@ -53,8 +53,8 @@ def _human_motions(args: argparse.Namespace) -> list:
     from .sources.procedural import procedural_dataset
 
     mapping = _read_mapping(args.mapping)
-    motions = [load_motion(p, mapping, smpl_model_dir=args.smpl_model_dir, bvh_scale=args.bvh_scale,
-                           bvh_up_axis=args.bvh_up_axis) for p in args.inputs]
+    motions = [load_motion(p, mapping, smpl_model_dir=args.smpl_model_dir, smpl_gender=args.smpl_gender,
+                           bvh_scale=args.bvh_scale, bvh_up_axis=args.bvh_up_axis) for p in args.inputs]
     if args.procedural:
         motions += procedural_dataset(args.procedural, args.clip_seconds, seed=args.seed)
     if not motions:
@@ -68,6 +68,8 @@ def _add_source_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="h1", choices=("h1", "h1_2"))
     p.add_argument("--mapping", metavar="JSON", help="joint-name mapping {their name: SMPL name}")
     p.add_argument("--smpl-model-dir", metavar="DIR", help="folder with smplh/ or smplx/ model files (AMASS)")
+    p.add_argument("--smpl-gender", choices=("neutral", "male", "female"),
+                   help="body model for AMASS files (default: each file's own gender field)")
     p.add_argument("--bvh-scale", default="cm", help="metres per BVH unit, or m|cm|mm|inch|cmu")
     p.add_argument("--bvh-up-axis", default="y", choices=("y", "z"))
     p.add_argument("--procedural", type=non_negative_int, default=0, metavar="N", help="add N procedural clips")

@@ -2,7 +2,8 @@
 
 The fix moves the root vertically, frame by frame, so the robot's lowest foot point sits exactly
 at the human's foot clearance: on the floor (z = 0) whenever the human foot is planted, never
-below it, and lifted by the human's own clearance when both feet are off the ground (jumps).
+below it, and lifted by the human's clearance above the contact tolerance when both feet are off
+the ground (jumps), so the lift grows from 0 with no jump at the tolerance.
 """
 
 from __future__ import annotations

@@ -19,8 +19,8 @@ from ..human import HumanMotion
 
 
 def load_motion(path: str | Path, mapping: Mapping[str, str] | None = None, *,
-                smpl_model_dir: str | Path | None = None, bvh_scale: float | str = "cm",
-                bvh_up_axis: str = "y") -> HumanMotion:
+                smpl_model_dir: str | Path | None = None, smpl_gender: str | None = None,
+                bvh_scale: float | str = "cm", bvh_up_axis: str = "y") -> HumanMotion:
     """Read any supported file: ``.npz`` (joint positions or AMASS parameters), ``.bvh``, OMOMO
     ``.pt`` or climbing-mocap ``.npy``."""
     path = Path(path)
@@ -57,5 +57,5 @@ def load_motion(path: str | Path, mapping: Mapping[str, str] | None = None, *,
                              f"with smplh/ or smplx/ model files) to read it")
         from .amass import load_amass
 
-        return load_amass(path, smpl_model_dir)
+        return load_amass(path, smpl_model_dir, gender=smpl_gender)
     raise ValueError(f"{path}: unsupported motion file type {suffix!r} (use .npz, .bvh, .pt or .npy)")

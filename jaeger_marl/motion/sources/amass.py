@@ -3,7 +3,10 @@
 The SMPL-family model files are licensed for non-commercial use and may not be redistributed
 (vchoutas/smplx ``LICENSE``, SMPL/MANO/SMPL-X sites), so they are never shipped: download them
 yourself and pass ``model_dir`` laid out as ``smplx.create`` expects, e.g.
-``model_dir/smplh/SMPLH_NEUTRAL.npz`` or ``model_dir/smplx/SMPLX_NEUTRAL.npz``. Field names follow
+``model_dir/smplh/SMPLH_MALE.npz`` or ``model_dir/smplx/SMPLX_NEUTRAL.npz``. The model is the one
+of the file's ``gender`` field (AMASS fits its bodies with the gendered models; ``neutral`` for a
+file without one) unless ``gender`` is given, e.g. ``"neutral"`` when only that model is at hand.
+Field names follow
 nghorbani/amass (``poses``, ``trans``, ``betas``, ``gender``, ``mocap_framerate``); SMPL-X
 "stageii" files spell the rate ``mocap_frame_rate``. AMASS is z-up already.
 """
@@ -40,11 +43,13 @@ def model_file(model_dir: str | Path, model_type: str, gender: str) -> Path:
     raise FileNotFoundError(
         f"SMPL model file not found: looked for {[str(c) for c in candidates]}. Download the "
         f"{model_type.upper()} model from its official site (licence forbids shipping it) and pass "
-        f"its parent folder as model_dir")
+        f"its parent folder as model_dir, or choose a gender whose model you have (--smpl-gender, "
+        f"gender=)")
 
 
 def load_amass(path: str | Path, model_dir: str | Path, gender: str | None = None) -> HumanMotion:
-    """Global positions of the 22 body joints from an AMASS parameter file."""
+    """Global positions of the 22 body joints from an AMASS parameter file, through the body
+    model of ``gender`` (``neutral`` / ``male`` / ``female``; default: the file's own)."""
     path = Path(path)
     with open_npz(path, "AMASS file") as data:
         poses = _field(data, path, "poses").astype(np.float64)

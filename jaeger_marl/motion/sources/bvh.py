@@ -124,7 +124,7 @@ def read_bvh(path: str | Path) -> tuple[list[str], np.ndarray, float]:
     """Joint names, global positions (T, J, 3) in file units and axes, and fps."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # Windows exporters start with a byte-order mark
     except FileNotFoundError:
         raise FileNotFoundError(f"motion file not found: {path}") from None
     except UnicodeDecodeError as exc:
