@@ -64,11 +64,6 @@ class HumanoidWbcGymEnv(OneWorldEnv, gymnasium.Env):
         return (t.world_window(t.config.lower_history, 0), float(t.reward[0]), bool(t.terminated[0]),
                 bool(t.truncated[0]), self._info())
 
-    def render(self):
-        if self.render_mode != "rgb_array":
-            return None
-        return self._render_world()
-
     def close(self) -> None:
         self._close_view()
         self.task.close()

@@ -20,6 +20,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
+from jaeger_marl.held import NUMBER_KINDS
 from jaeger_marl.robots.robot import as_slice
 from jaeger_marl.task import TaskConfig, WbcTask
 
@@ -38,6 +39,10 @@ class HumanoidWbcParallelEnv(OneWorldEnv, ParallelEnv):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
                              f"got {render_mode!r}")
+        if render_mode == "human":  # here, not in the first step, which would have run by then
+            from jaeger_marl.sim.render import require_display
+
+            require_display()
         self.task = WbcTask(robot, 1, TaskConfig.from_kwargs(mode=mode, **config))
         self.render_mode = render_mode
         self.possible_agents = list(AGENTS)
@@ -129,19 +134,14 @@ class HumanoidWbcParallelEnv(OneWorldEnv, ParallelEnv):
     def state(self) -> np.ndarray:
         return self.task.state[0].copy()
 
-    def render(self):
-        if self.render_mode is None:
-            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
-            return None
-        return self._render_world()
-
     def close(self) -> None:
         self._close_view()
         self.task.close()
 
 
 def _put_action(agent: str, action: Any, shape: tuple[int, ...], row: np.ndarray, joints) -> None:
-    """``row[joints] = action``, or a ValueError naming ``agent``: a wrong shape, or not numbers."""
+    """``row[joints] = action``, or a ValueError naming ``agent``: a wrong shape, or not numbers
+    (text too, even where it reads as numbers)."""
     if getattr(action, "shape", None) != shape:  # arrays first: np.shape is slower
         try:
             got = np.shape(action)
@@ -150,6 +150,9 @@ def _put_action(agent: str, action: Any, shape: tuple[int, ...], row: np.ndarray
         if got != shape:
             raise ValueError(f"actions[{agent!r}]: expected shape {shape}, got {got}")
     try:
+        if type(action) is not np.ndarray or action.dtype.kind not in NUMBER_KINDS:  # not the usual array
+            if np.asarray(action).dtype.kind not in NUMBER_KINDS:
+                raise TypeError
         row[joints] = action
     except (TypeError, ValueError):
         raise ValueError(f"actions[{agent!r}]: not an array of numbers: {action!r:.80}") from None

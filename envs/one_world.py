@@ -1,9 +1,11 @@
 """What the one-world front-ends (PettingZoo, Gymnasium) share: Gymnasium's seeding rule, and
-a lazily made renderer that copies leave behind."""
+``render`` with a lazily made renderer that copies leave behind."""
 
 from __future__ import annotations
 
 from typing import Optional
+
+import gymnasium
 
 
 class OneWorldEnv:
@@ -27,9 +29,13 @@ class OneWorldEnv:
         state["_view"] = None
         return state
 
-    def _render_world(self):
+    def render(self):
         """The world in ``render_mode``: an RGB frame ("rgb_array"), or shown in the viewer
-        ("human", None returned). The renderer or viewer is made on the first call."""
+        ("human", None returned). The renderer or viewer is made on the first call. Without a
+        render mode, a warning and None."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
         from jaeger_marl.sim.render import WorldRenderer, WorldViewer
 
         if self._view is None:

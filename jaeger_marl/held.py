@@ -65,6 +65,7 @@ def compiled_for(kernel, *args):
 
 
 FLOAT64 = np.dtype(np.float64)
+NUMBER_KINDS = "biuf"  # numpy dtype kinds of numbers: bool, signed and unsigned int, float
 
 
 def kernel_input(value, shape: tuple[int, ...], name: str) -> np.ndarray:
@@ -73,13 +74,16 @@ def kernel_input(value, shape: tuple[int, ...], name: str) -> np.ndarray:
     buffer). Any other layout would make numba compile a new specialisation of the kernel, a
     stall of about 3 s (a strided view, such as a column slice of a larger array, or a read-only
     array), and a bound entry point (:func:`compiled_for`) would read it wrongly. An ndarray
-    subclass comes back as a plain ndarray.
+    subclass comes back as a plain ndarray. Text is refused even where it reads as numbers.
     """
     if type(value) is np.ndarray and value.dtype is FLOAT64 and value.shape == shape and value.flags.carray:
         return value
     try:
-        array = np.require(value, np.float64, ("C", "A", "W", "E"))
-    except (TypeError, ValueError):  # text, or a ragged sequence
+        given = np.asarray(value)
+        if given.dtype.kind not in NUMBER_KINDS:  # text, objects
+            raise TypeError
+        array = np.require(given, np.float64, ("C", "A", "W", "E"))
+    except (TypeError, ValueError):  # text, objects, or a ragged sequence
         raise ValueError(f"{name}: not an array of numbers of shape {shape}: {value!r:.80}") from None
     if array.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {array.shape}")

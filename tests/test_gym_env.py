@@ -94,6 +94,7 @@ def test_episode_ends(make):
 @pytest.mark.parametrize("bad,match", [(np.zeros(18), r"^action: expected shape \(19,\)"),
                                        (np.full(19, np.nan), r"^action: contains NaN or inf$"),
                                        (np.full(19, "x"), r"^action: not an array of numbers"),
+                                       (["0.5"] * 19, r"^action: not an array of numbers"),
                                        ([0.0, [1.0, 2.0]], r"^action: not an array of numbers")])
 def test_bad_action_rejected_and_changes_nothing(make, bad, match):
     env = make()

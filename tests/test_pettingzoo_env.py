@@ -152,12 +152,21 @@ def test_frames_larger_than_the_model_framebuffer_render():
         sim.close()
 
 
-def test_render_without_mode_returns_none(make):
-    env = make()
+@pytest.mark.parametrize("front_end", ["pettingzoo", "gymnasium"])
+def test_render_without_mode_warns_and_returns_none(front_end):
+    env = ONE_WORLD_FRONT_ENDS[front_end]("h1", episode_length_s=1.0)
     env.reset(seed=0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    with pytest.warns(UserWarning, match="without a render_mode"):
         assert env.render() is None
+    env.close()
+
+
+def test_human_mode_without_a_display_is_refused_when_made(monkeypatch):
+    """Not in the first step: that step would have run before the viewer failed."""
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(RuntimeError, match="needs a display.*rgb_array"):
+        humanoid_wbc_v0.parallel_env("h1", render_mode="human")
 
 
 def test_bad_render_mode_rejected():
@@ -313,6 +322,7 @@ def test_infos_numeric_and_stable(make):
     ("shape", "upper", "'upper'.*shape"),
     ("ragged", "lower", "'lower'.*shape.*ragged"),
     ("text", "upper", "'upper'.*not an array of numbers"),
+    ("numeric text", "lower", "'lower'.*not an array of numbers"),
     ("nan", "lower", "'lower'.*NaN"),
     ("inf", "upper", "'upper'.*inf"),
 ])
@@ -328,6 +338,8 @@ def test_bad_actions_name_the_agent(make, problem, agent, match):
         actions[agent] = [0.0, [1.0, 2.0]]
     elif problem == "text":
         actions[agent] = np.full(actions[agent].shape, "x")
+    elif problem == "numeric text":  # numpy would read it as numbers
+        actions[agent] = ["0.5"] * actions[agent].size
     else:
         actions[agent][2] = np.nan if problem == "nan" else np.inf
     with pytest.raises(ValueError, match=match):
@@ -367,8 +379,10 @@ def test_step_after_close_is_a_clear_error():
     env.reset(seed=0)
     env.close()
     env.close()  # closing twice is fine
-    with pytest.raises(RuntimeError, match="closed"):
-        env.step(zero_actions(env))
+    for _ in range(2):  # refused before anything changes
+        with pytest.raises(RuntimeError, match="closed"):
+            env.step(zero_actions(env))
+        assert env.task.steps[0] == 0
 
 
 def test_unknown_option_rejected():
@@ -507,12 +521,3 @@ def test_unknown_agent_in_actions_is_rejected():
     actions["arms"] = actions["upper"]
     with pytest.raises(ValueError, match="unknown agent.*arms"):
         env.step(actions)
-
-
-def test_human_render_without_display_fails_cleanly(monkeypatch):
-    monkeypatch.delenv("DISPLAY", raising=False)
-    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    env = humanoid_wbc_v0.parallel_env("h1", render_mode="human")
-    env.reset(seed=0)
-    with pytest.raises(RuntimeError, match="needs a display"):
-        env.render()

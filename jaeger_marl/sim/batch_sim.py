@@ -252,8 +252,7 @@ class BatchSim:
     # ------------------------------------------------------------------------------------ step
     def step(self, targets: np.ndarray) -> None:
         """Advance every world by one policy step towards joint position ``targets`` [N, dof] (rad)."""
-        if self._pool is None:
-            raise RuntimeError("step() on a closed simulator (its env was closed)")
+        self.check_open()
         targets = kernel_input(targets, self.targets.shape, "targets")
         head = (self._head + 1) % self._depth
         status = self._before_rollout(self._arrays, targets, head)
@@ -300,6 +299,11 @@ class BatchSim:
 
     def _new_pool(self) -> mujoco.rollout.Rollout:
         return mujoco.rollout.Rollout(nthread=0 if self.nthread == 1 else self.nthread)
+
+    def check_open(self) -> None:
+        """A RuntimeError once :meth:`close` has run: a closed simulator cannot step."""
+        if self._pool is None:
+            raise RuntimeError("step() on a closed simulator (its env was closed)")
 
     def close(self) -> None:
         """Stop the thread pool (also happens when the object is collected)."""

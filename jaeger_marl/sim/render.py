@@ -44,16 +44,21 @@ class WorldRenderer(WorldView):
         self._renderer.close()
 
 
+def require_display() -> None:
+    """A RuntimeError unless a display is set: without one, GLFW would print an error and end
+    the process."""
+    import os
+
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise RuntimeError("render_mode='human' needs a display (DISPLAY is not set); "
+                           "use render_mode='rgb_array' for headless rendering")
+
+
 class WorldViewer(WorldView):
     """MuJoCo's passive viewer window on one world; needs a display."""
 
     def __init__(self, sim):
-        import os
-
-        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-            # GLFW would print an error and end the process; refuse cleanly instead.
-            raise RuntimeError("render_mode='human' needs a display (DISPLAY is not set); "
-                               "use render_mode='rgb_array' for headless rendering")
+        require_display()
         super().__init__(sim)
         import mujoco.viewer
 

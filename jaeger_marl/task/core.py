@@ -301,6 +301,7 @@ class WbcTask:
         views describe the new state; finished worlds are not reset here (the caller decides).
         """
         cfg = self.config
+        self.sim.check_open()  # before the step's first change: a rejected step changes nothing
         actions = kernel_input(actions, self.actions.shape, "actions")
         status = self._prepare_step(self._arrays, actions, cfg.hold_upper_default)
         if status == kernels.NOT_FINITE:
