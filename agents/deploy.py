@@ -4,7 +4,7 @@ No TensorDict, no distribution objects: one observation step in, joint actions o
 :class:`PolicyStep` is that step as a module over explicit transformer memory (what
 :mod:`.export` writes to ONNX); :class:`DeployedPolicy` keeps the memory inside and clears it
 with :meth:`DeployedPolicy.reset`. Both compute exactly the deterministic actions of the
-training modules (the Gaussian means), clipped to [-1, 1].
+training modules (the Gaussian means), clipped to the env's action bounds.
 """
 
 from __future__ import annotations
@@ -19,19 +19,23 @@ from .onnx_policy import checked_window
 
 class PolicyStep(nn.Module):
     """(upper window [B, U], lower window [B, L], memory, valid) -> (actions [B, ndof] in the
-    robot's joint order, memory', valid'). ``upper=None`` for the single-transformer
-    architecture, whose transformer acts for every joint.
+    robot's joint order, clipped to ``bounds`` as the env clips them, memory', valid').
+    ``upper=None`` for the single-transformer architecture, whose transformer acts for every
+    joint.
 
     It holds the given networks themselves, not copies, and puts them in eval mode; they have
     no dropout or batch norm, so that changes nothing for a training run that shares them."""
 
-    def __init__(self, transformer: LowerActor, upper: MLPActor | None = None,
-                 upper_idx: np.ndarray | None = None, lower_idx: np.ndarray | None = None):
+    def __init__(self, transformer: LowerActor, bounds: tuple[np.ndarray, np.ndarray],
+                 upper: MLPActor | None = None, upper_idx: np.ndarray | None = None,
+                 lower_idx: np.ndarray | None = None):
         super().__init__()
         self.transformer, self.upper = transformer.eval(), None if upper is None else upper.eval()
         # [upper actions, lower actions][order] puts every action at its joint's index
         order = None if upper is None else torch.as_tensor(np.argsort(np.concatenate([upper_idx, lower_idx])))
         self.register_buffer("order", order, persistent=False)
+        for name, bound in zip(("low", "high"), bounds):  # per joint, robot order
+            self.register_buffer(name, torch.as_tensor(bound, dtype=torch.float32), persistent=False)
 
     def initial_memory(self, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
         """An episode's start: no valid memory slot."""
@@ -44,7 +48,7 @@ class PolicyStep(nn.Module):
         if self.upper is not None:
             upper_loc, _ = self.upper(upper_obs)
             loc = torch.cat([upper_loc, loc], dim=-1)[:, self.order]
-        return loc.clamp(-1.0, 1.0), memory, valid
+        return torch.minimum(torch.maximum(loc, self.low), self.high), memory, valid
 
 
 class DeployedPolicy:
@@ -67,7 +71,7 @@ class DeployedPolicy:
 
     @torch.inference_mode()
     def act(self, upper_obs: np.ndarray, lower_obs: np.ndarray) -> np.ndarray:
-        """Actions in [-1, 1] (robot joint order) from the two agents' observation windows."""
+        """Actions within the bounds (robot joint order) from the two agents' observation windows."""
         upper = checked_window("upper_obs", upper_obs, (self._upper_width,))
         lower = checked_window("lower_obs", lower_obs, (None,))
         if lower.size % self._step_obs:

@@ -3,7 +3,8 @@
 The file holds :class:`~.deploy.PolicyStep`'s graph over a batch of B robots: inputs
 ``upper_obs`` [B, U] and ``lower_obs`` [B, L] (the agents' observation windows), ``memory``
 [B, M, blocks, D] and ``memory_valid`` [B, M]; outputs ``actions`` [B, ndof] (robot joint order,
-in [-1, 1]), ``memory_out`` and ``memory_valid_out``, which the next step takes as its memory.
+within the env's action bounds), ``memory_out`` and ``memory_valid_out``, which the next step
+takes as its memory.
 Metadata (key ``jaeger_marl``, JSON) names the robot, its joint order and agent groups, default
 pose and action scale, the sizes, and the training configuration, so that
 :class:`~.onnx_policy.OnnxPolicy` needs nothing else and ``jaeger-marl eval`` can score the file

@@ -61,7 +61,7 @@ class OnnxPolicy:
                        "memory_valid": np.zeros((1, length), dtype=bool)}
 
     def act(self, upper_obs: np.ndarray, lower_obs: np.ndarray) -> np.ndarray:
-        """Actions in [-1, 1] (robot joint order) from the two agents' observation windows."""
+        """Actions within the bounds (robot joint order) from the two agents' observation windows."""
         for name, value in (("upper_obs", upper_obs), ("lower_obs", lower_obs)):
             self._feeds[name] = self._window(name, value, ())[None]
         actions, self._feeds["memory"], self._feeds["memory_valid"] = self._session.run(OUTPUTS, self._feeds)

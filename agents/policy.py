@@ -89,6 +89,7 @@ class ActorCritic:
     nets: dict[str, torch.nn.Module]  # the plain torch networks behind the actors
     groups: dict[str, np.ndarray]  # robot joint indices of each env group
     model: ModelConfig
+    action_bounds: tuple[np.ndarray, np.ndarray]  # the env's (low, high) per joint, robot order
 
     @property
     def acting(self) -> TensorDictSequential:
@@ -125,8 +126,9 @@ class ActorCritic:
     def policy_step(self) -> PolicyStep:
         """The deterministic acting step as one plain torch module (what deployment runs)."""
         if self.architecture == "single":
-            return PolicyStep(self.nets["whole"])
-        return PolicyStep(self.nets["lower"], self.nets["upper"], self.groups["upper"], self.groups["lower"])
+            return PolicyStep(self.nets["whole"], self.action_bounds)
+        return PolicyStep(self.nets["lower"], self.action_bounds, self.nets["upper"], self.groups["upper"],
+                          self.groups["lower"])
 
     def frozen_copy(self, prefix: str, names: tuple[str, ...] | None = None) -> Companion:
         """A companion: frozen copies of the actor networks ``names`` (default all) writing
@@ -189,7 +191,8 @@ def build_policy(env, model: ModelConfig) -> ActorCritic:
             log_prob_key=(name, "action_log_prob"))
     critic = ValueOperator(Critic(task.state_dim, list(model.critic_hidden)), in_keys=["state"])
     return ActorCritic(model.architecture, actors, critic, nets,
-                       {"upper": robot.upper_idx, "lower": robot.lower_idx}, model)
+                       {"upper": robot.upper_idx, "lower": robot.lower_idx}, model,
+                       (task.action_low, task.action_high))
 
 
 def memory_specs(env, models: dict[str, ModelConfig]) -> Composite:

@@ -352,6 +352,9 @@ def randomization_block() -> str:
 # ----------------------------------------------------------------------------------- config
 CONFIG_TEXT = {
     "mode": "`\"root\"` (velocity command + upper-body reference) or `\"pose\"` (whole-body reference clip)",
+    "action_bounds": "`\"unit\"`: actions in [-1, 1] (PD targets within `action_scale` of the default pose) within the "
+                     "joint range; `\"joint_range\"`: the whole joint range in action units, so PD targets reach every "
+                     "reference angle (see [Actions](#actions))",
     "episode_length_s": "time limit; reaching it truncates",
     "lower_history": "per-step observations in the `lower` window",
     "upper_history": "per-step observations in the `upper` window",

@@ -2,8 +2,9 @@
 
 Agents ``upper`` (torso + arms) and ``lower`` (legs) share the per-step observation, the reward and
 the episode end. ``lower`` observes a 15-step history, ``upper`` a 3-step one (flattened, oldest
-first). ``state()`` is the centralised-critic input. Actions are in [-1, 1] per joint (out-of-range
-values are clipped); PD target = default pose + action_scale * action.
+first). ``state()`` is the centralised-critic input. Actions are in [-1, 1] per joint, or in the
+joint range with ``action_bounds="joint_range"`` (out-of-range values are clipped); PD target =
+default pose + action_scale * action.
 
 >>> from jaeger_marl.envs import humanoid_wbc_v0
 >>> env = humanoid_wbc_v0.parallel_env(robot="h1", mode="root")

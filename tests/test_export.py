@@ -257,3 +257,28 @@ def test_the_exported_file_acts_in_the_batched_env_as_the_training_modules(tmp_p
             td = following
     env.close()
     assert resets >= 3 and worst < 1e-4
+
+
+def test_joint_range_bounds_reach_the_deployed_and_exported_policies(tmp_path):
+    """With action_bounds="joint_range" the torch step and its ONNX graph clip each joint's action
+    to the env's bounds for that joint, not to [-1, 1]."""
+    cfg, env, policy, widths = trained_like("rl", "task.action_bounds=joint_range")
+    task = env.base_env.task
+    assert (task.action_high > 1.5).any() and (task.action_low < -1.5).any()
+    for net in policy.nets.values():  # means far out, so that the bounds bind
+        for p in net.parameters():
+            p.data.mul_(8.0)
+    step = policy.policy_step()
+    rng = np.random.default_rng(0)
+    upper = torch.as_tensor(rng.normal(size=(64, widths["upper"])), dtype=torch.float32)
+    lower = torch.as_tensor(rng.normal(size=(64, widths["lower"])), dtype=torch.float32)
+    with torch.no_grad():
+        actions = step(upper, lower, *step.initial_memory(64))[0].numpy()
+    low, high = task.action_low, task.action_high
+    assert ((actions >= low) & (actions <= high)).all()
+    assert (np.abs(actions) > 1.0).mean() > 0.2 and np.isclose(actions, high).any() and np.isclose(actions, low).any()
+    worst, onnx = exported(policy, env, widths, tmp_path / "policy.onnx")  # kept: within export.TOLERANCE
+    assert worst <= export.TOLERANCE
+    onnx_actions = onnx.act(upper[0].numpy(), lower[0].numpy())
+    np.testing.assert_allclose(onnx_actions, actions[0], rtol=1e-4, atol=export.TOLERANCE)
+    env.close()

@@ -677,6 +677,22 @@ def test_out_of_range_actions_are_clipped(tasks):
     np.testing.assert_array_equal(actions[0], 7.0)  # the caller's array is not modified
 
 
+@pytest.mark.parametrize("robot", ["h1", "h1_2"])
+def test_joint_range_action_bounds_reach_every_joint_angle(tasks, robot):
+    """action_bounds="joint_range": the bounds are the joint range in action units, so the PD
+    targets of the largest actions are the joint limits; "unit" keeps [-1, 1] within it."""
+    task, unit = tasks(robot, n=2, action_bounds="joint_range"), tasks(robot)
+    r = task.robot
+    np.testing.assert_allclose(r.default_pose + r.action_scale * task.action_low, r.joint_range[:, 0], atol=1e-5)
+    np.testing.assert_allclose(r.default_pose + r.action_scale * task.action_high, r.joint_range[:, 1], atol=1e-5)
+    np.testing.assert_array_equal(unit.action_low, np.maximum(task.action_low, -1.0))
+    np.testing.assert_array_equal(unit.action_high, np.minimum(task.action_high, 1.0))
+    task.step(np.stack([np.full(r.num_dof, 100.0), np.full(r.num_dof, -100.0)]))
+    np.testing.assert_allclose(task.sim.targets, r.joint_range.T[::-1], atol=1e-5)
+    with pytest.raises(ValueError, match="action_bounds must be one of"):
+        tasks(robot, action_bounds="wide")
+
+
 @pytest.mark.parametrize("knob", [{"amplitude_scale": 0.5}, {"hold_upper_default": True}])
 def test_pose_mode_start_is_grounded_when_the_pose_is_not_the_clips(knob):
     from jaeger_marl.task.kinematics import sole_heights

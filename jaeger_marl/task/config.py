@@ -13,6 +13,10 @@ from ..sim.randomization import Randomization
 
 MODES = ("root", "pose")
 CLIP_SETS = ("all", "train", "eval")
+# What an action may span, in action units (PD target = default + action_scale * action): "unit",
+# [-1, 1] within the joint range (0.25 rad around the default pose for the built-in robots), or
+# "joint_range", the whole joint range, so that a PD target can reach every reference angle.
+ACTION_BOUNDS = ("unit", "joint_range")
 # Durations, periods and limits that only make sense above zero (a zero gait period divides).
 POSITIVE = ("episode_length_s", "command_resample_s", "gait_period", "max_roll_pitch",
             "max_contact_force", "soft_limit")
@@ -29,6 +33,7 @@ class TaskConfig:
 
     mode: str = "root"
     episode_length_s: float = 20.0
+    action_bounds: str = "unit"  # see ACTION_BOUNDS
     lower_history: int = 15  # steps of per-step observation the lower agent sees
     upper_history: int = 3
     # Root-mode commands (paper: training and evaluation ranges), resampled every interval.
@@ -72,6 +77,8 @@ class TaskConfig:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.action_bounds not in ACTION_BOUNDS:
+            raise ValueError(f"action_bounds must be one of {ACTION_BOUNDS}, got {self.action_bounds!r}")
         for name in ("lower_history", "upper_history"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -188,11 +188,13 @@ class WbcTask:
         return train if cfg.clips == "train" else held_out
 
     def _action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """[-1, 1] intersected with the joint range expressed in action units."""
+        """The joint range expressed in action units, intersected with [-1, 1] unless
+        ``action_bounds`` is ``"joint_range"``."""
         scale, q0 = self.robot.action_scale, self.robot.default_pose
         rng = self.robot.joint_range
-        low = np.maximum(-1.0, (rng[:, 0] - q0) / scale)
-        high = np.minimum(1.0, (rng[:, 1] - q0) / scale)
+        low, high = (rng[:, 0] - q0) / scale, (rng[:, 1] - q0) / scale
+        if self.config.action_bounds == "unit":
+            low, high = np.maximum(-1.0, low), np.minimum(1.0, high)
         return low.astype(np.float32), high.astype(np.float32)
 
     def set_curriculum(self, *, amplitude_scale: float, hold_upper_default: bool) -> None:
