@@ -48,7 +48,7 @@ class PolicyStep(nn.Module):
         if self.upper is not None:
             upper_loc, _ = self.upper(upper_obs)
             loc = torch.cat([upper_loc, loc], dim=-1)[:, self.order]
-        return torch.minimum(torch.maximum(loc, self.low), self.high), memory, valid
+        return loc.clamp(self.low, self.high), memory, valid
 
 
 class DeployedPolicy:
