@@ -90,6 +90,10 @@ def test_retarget_errors_exit_2_without_writing(tmp_path, capsys):
     assert main(["retarget", "--procedural", "1", "--method", "direct", "--smoothness", "5",
                  "--out", str(out)]) == 2
     assert "--smoothness applies to --method ik, not direct" in capsys.readouterr().err
+    for option, value in (("--ik-iterations", "50"), ("--threads", "2")):
+        assert main(["retarget", "--procedural", "1", "--method", "mlp", option, value,
+                     "--out", str(out)]) == 2
+        assert f"{option} applies to --method ik, not mlp" in capsys.readouterr().err
     clip = tmp_path / "clip.npy"
     clip.write_bytes(b"")
     mapping = tmp_path / "map_ok.json"

@@ -15,6 +15,8 @@ from pathlib import Path
 
 from ..cli_args import non_negative_int, output_file, positive_float, positive_int
 
+IK_ITERATIONS = 300  # the CLI's IK teacher (the shipped weights' pairs); IKConfig's own default is 400
+
 
 def _progress(items, desc: str, unit: str):
     """tqdm when it is installed, else a plain counter on stderr."""
@@ -76,15 +78,19 @@ def _add_source_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clip-seconds", type=positive_float, default=15.0, help="length of procedural clips")
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the procedural clips (train-retargeter: also the training seed)")
-    p.add_argument("--ik-iterations", type=positive_int, default=300)
-    p.add_argument("--threads", type=int, default=1,
-                   help="torch CPU threads (the IK's small tensors gain little from more, and "
-                        "oversubscribed cores make torch's spinning threads far slower)")
+
+
+def _add_ik_options(p: argparse.ArgumentParser, default_iterations: int | None,
+                    default_threads: int | None) -> None:
+    """The IK teacher's options; ``retarget`` leaves them unset so that other methods can refuse them."""
+    p.add_argument("--ik-iterations", type=positive_int, default=default_iterations,
+                   help=f"IK iterations per clip (default {IK_ITERATIONS})")
+    p.add_argument("--threads", type=positive_int, default=default_threads,
+                   help="torch CPU threads of the IK (default 1: its small tensors gain little from "
+                        "more, and oversubscribed cores make torch's spinning threads far slower)")
 
 
 def _set_torch_threads(threads: int) -> None:
-    if threads < 1:
-        raise ValueError(f"--threads must be >= 1, got {threads}")
     from ._torch import require_torch
 
     require_torch().set_num_threads(threads)
@@ -100,16 +106,18 @@ def _retarget(args: argparse.Namespace) -> int:
     robot = get_robot(args.robot)
     if args.weights and args.method != "mlp":
         raise ValueError(f"--weights applies to --method mlp, not {args.method}")
-    if args.smoothness is not None and args.method != "ik":
-        raise ValueError(f"--smoothness applies to --method ik, not {args.method}")
+    for option in ("smoothness", "ik_iterations", "threads"):
+        if getattr(args, option) is not None and args.method != "ik":
+            raise ValueError(f"--{option.replace('_', '-')} applies to --method ik, not {args.method}")
     motions = _human_motions(args)
     if args.method == "ik":
         from .ik import TEACHER_SMOOTHNESS, IKConfig
         from .retarget import IKMethod
 
-        _set_torch_threads(args.threads)
+        _set_torch_threads(args.threads or 1)
         smoothness = TEACHER_SMOOTHNESS if args.smoothness is None else args.smoothness
-        method = IKMethod(robot, config=IKConfig(iterations=args.ik_iterations, smoothness=smoothness))
+        method = IKMethod(robot, config=IKConfig(iterations=args.ik_iterations or IK_ITERATIONS,
+                                                 smoothness=smoothness))
     elif args.method == "mlp":
         from .mlp import MLPRetargeter, load_default
 
@@ -201,6 +209,7 @@ def add_commands(subparsers) -> None:
     """Register ``retarget``, ``train-retargeter`` and ``fetch-clips`` on the main parser's subparsers."""
     p = subparsers.add_parser("retarget", help="human motion files -> robot motion library (.npz)")
     _add_source_options(p)
+    _add_ik_options(p, default_iterations=None, default_threads=None)
     p.add_argument("--method", default="ik", choices=("ik", "mlp", "direct"),
                    help="IK teacher, MLP retargeter, or HumanPlus-style direct angle copy")
     p.add_argument("--weights", metavar="NPZ", help="MLP weights (default: the shipped ones)")
@@ -212,6 +221,7 @@ def add_commands(subparsers) -> None:
 
     t = subparsers.add_parser("train-retargeter", help="train the MLP retargeter on IK-teacher pairs")
     _add_source_options(t)
+    _add_ik_options(t, default_iterations=IK_ITERATIONS, default_threads=1)
     t.add_argument("--steps", type=positive_int, default=20000)
     t.add_argument("--batch", type=positive_int, default=512)
     t.add_argument("--lr", type=positive_float, default=2e-3)
