@@ -227,12 +227,32 @@ def test_pose_mode_observation_slices(tasks, robot):
     assert (t_frac > 0).all()
 
 
-def test_pose_mode_starts_at_the_reference(tasks):
-    task = tasks(mode="pose", n=3)
-    lib = task.library
+@pytest.mark.parametrize("action_bounds", ["unit", "joint_range"])
+def test_pose_mode_starts_at_the_reference(tasks, action_bounds):
+    """The start pose is the first reference, and the action history reads the targets the servos
+    hold until the first action arrives: that pose in action units, within the bounds."""
+    task = tasks(mode="pose", n=16, action_bounds=action_bounds)
+    lib, r = task.library, task.robot
     ref = lib.sample(lib.dof_pos, task.clip, task.clip_time)
-    np.testing.assert_allclose(task.sim.joint_pos, ref, atol=0.02)
-    np.testing.assert_allclose(blocks(task, task.step_obs)["gravity"], [[0, 0, -1]] * 3, atol=1e-6)
+    np.testing.assert_allclose(task.sim.joint_pos, ref, atol=1e-12)
+    np.testing.assert_allclose(blocks(task, task.step_obs)["gravity"], [[0, 0, -1]] * 16, atol=1e-6)
+    held = (task.sim.joint_pos - r.default_pose) / r.action_scale
+    low, high = task.action_low, task.action_high
+    expected = np.clip(held, low, high)
+    np.testing.assert_allclose(task.actions, expected, atol=1e-12)
+    np.testing.assert_allclose(blocks(task, task.step_obs)["actions"], expected, atol=1e-6)
+    if action_bounds == "joint_range":
+        np.testing.assert_allclose(task.actions, held, atol=1e-12)  # every start pose in reach
+    else:
+        assert (np.abs(held) > 1).any() and np.abs(task.actions).max() <= 1  # some clipped
+
+
+def test_root_mode_action_history_starts_at_zero(tasks):
+    task = tasks(n=4)
+    task.step(random_actions(task, np.random.default_rng(0)))
+    task.reset([1, 2])
+    np.testing.assert_array_equal(task.actions[[1, 2]], 0.0)
+    assert np.abs(task.actions[[0, 3]]).max() > 0
 
 
 def test_root_commands_within_configured_ranges(tasks):

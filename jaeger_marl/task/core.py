@@ -255,10 +255,13 @@ class WbcTask:
         lib, k = self.library, ids.size
         self.clip[ids] = self.rng.integers(len(lib), size=k)
         if self.config.mode == "pose":
-            # Start somewhere in the clip, leaving at least a second of motion to track.
-            room = np.maximum(lib.duration[self.clip[ids]] - 1.0, 0.0)
-            self.clip_time[ids] = self.rng.uniform(0.0, 1.0, k) * room
-            i0, _, _ = lib.frame_index(self.clip[ids], self.clip_time[ids])
+            # Start on a frame of the clip, leaving at least a second of motion to track: the
+            # start pose is then the first reference itself, not a frame beside it.
+            clips = self.clip[ids]
+            room = np.maximum(lib.duration[clips] - 1.0, 0.0)
+            frame = np.floor(self.rng.uniform(0.0, 1.0, k) * room * lib.fps[clips]).astype(np.int64)
+            self.clip_time[ids] = frame / lib.fps[clips]
+            i0 = lib.start[clips] + frame
             dof = self._scaled(lib.dof_pos[i0])
             if self.config.hold_upper_default:
                 dof[:, self.robot.upper_idx] = self.robot.default_pose[self.robot.upper_idx]

@@ -188,14 +188,19 @@ def after_step(holder, amplitude_scale, hold_upper, slot):
 @njit(cache=True)
 def after_reset(holder, ids, amplitude_scale, hold_upper):
     """The first step of an episode in the worlds ``ids``, whose simulator, clip and command are
-    already reset: clocks, actions, feet, flags and rewards start from zero (no stale per-term
-    values in the first infos); references, observation and critic state; the whole history is
-    this first observation (nothing leaks from the last episode)."""
+    already reset: clocks, feet, flags and rewards start from zero (no stale per-term values in
+    the first infos); the action history is the start pose in action units, clipped to the
+    bounds, since the servos hold that pose until the first action arrives (the default pose, 0,
+    in root mode); references, observation and critic state; the whole history is this first
+    observation (nothing leaks from the last episode)."""
     t = holder.arrays
     for w in ids:
         t.gait_phase[w] = 0.0
         t.steps[w] = 0
-        t.actions[w] = t.prev_actions[w] = t.prev_prev_actions[w] = 0.0
+        for j in range(t.default_pose.shape[0]):
+            held = (t.joint_pos[w, j] - t.default_pose[j]) / t.action_scale
+            t.actions[w, j] = min(max(held, t.action_low[j]), t.action_high[j])
+        t.prev_actions[w] = t.prev_prev_actions[w] = t.actions[w]
         t.air_time[w] = 0.0
         t.last_contact[w] = True
         t.terminated[w] = t.truncated[w] = False
