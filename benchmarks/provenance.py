@@ -27,16 +27,21 @@ results_file = output_file("results.md")
 
 
 def git_revision() -> str:
-    """Short HEAD, marked with the folders that have uncommitted changes since it."""
+    """Short HEAD, marked with the folders that have uncommitted changes since it. Untracked
+    links are not changes: a checkout that links ``jaeger_marl/agents`` and ``jaeger_marl/envs``
+    to the top-level folders (as an editable install resolves them) runs the committed code."""
+    root = HERE.parent
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, check=True,
                              capture_output=True, text=True).stdout.strip()
         status = ["git", "status", "--porcelain", "--", *MEASURED, ":(exclude)benchmarks/results"]
-        changed = subprocess.run(status, cwd=HERE.parent, check=True, capture_output=True,
+        changed = subprocess.run(status, cwd=root, check=True, capture_output=True,
                                  text=True).stdout.splitlines()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-    folders = sorted({line[3:].split("/", 1)[0] for line in changed})
+    changed = [line[3:] for line in changed
+               if not (line.startswith("??") and (root / line[3:].rstrip("/")).is_symlink())]
+    folders = sorted({path.split("/", 1)[0] for path in changed})
     return rev + (f" ({', '.join(f + '/' for f in folders)} modified)" if folders else "")
 
 

@@ -7,7 +7,8 @@ Each cell of the grid (robot x mode x recipe x seed) is one ``jaeger-marl train`
 ``--episodes`` robots (32) for ``--seconds`` (10 s), on the worlds of seed ``run.seed + 1000``,
 root mode with random commands in the training ranges) is appended to
 ``benchmarks/results/tracking/cells.json``. Cells already there are skipped and a killed cell's
-run is resumed, so a grid can be completed over several sittings; the tables, the plot and the
+run is resumed from its last checkpoint (every ``run.checkpoint_every_frames``, 500k: the
+``budget`` and ``long`` cells start again), so a grid can be completed over several sittings; the tables, the plot and the
 marl-eval JSON are regenerated from every cell on record.
 
     python benchmarks/tracking.py                                   # budget grid: H1, both modes
@@ -32,6 +33,7 @@ import numpy as np
 
 from jaeger_marl.agents.evaluate import POSE_METRICS, ROOT_METRICS
 from jaeger_marl.atomic import atomic_write
+from jaeger_marl.cli_args import positive_float, positive_int
 from provenance import git_revision, machine
 
 OUT = Path(__file__).with_name("results") / "tracking"
@@ -234,8 +236,8 @@ def main() -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--budget", default="budget", choices=sorted(BUDGETS))
     parser.add_argument("--runs-dir", default="runs/tracking")
-    parser.add_argument("--episodes", type=int, default=32)
-    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--episodes", type=positive_int, default=32)
+    parser.add_argument("--seconds", type=positive_float, default=10.0)
     parser.add_argument("--report", action="store_true", help="only rebuild the tables and the plot")
     args = parser.parse_args()
     cells = load_cells()
@@ -243,6 +245,14 @@ def main() -> int:
         # Seed by seed, so a grid cut short still has every recipe at the same number of seeds.
         grid = [(r, m, rec, s) for s in args.seeds for r in args.robots for m in args.modes for rec in args.recipes]
         todo = [c for c in grid if cell_key(*c, args.budget) not in cells]
+        # A table pools a budget's cells, so they must share one evaluation.
+        other = sorted(k for k, c in cells.items() if c["budget"] == args.budget
+                       and (c["episodes"], c["seconds"]) != (args.episodes, args.seconds))
+        if todo and other:
+            raise SystemExit(f"{other[0]} ({len(other)} cells of budget {args.budget!r} on record) was "
+                             f"evaluated on {cells[other[0]]['episodes']} robots x "
+                             f"{cells[other[0]]['seconds']:g} s, not {args.episodes} x {args.seconds:g} s; "
+                             "pass the same --episodes and --seconds, or remove those cells from cells.json")
         print(f"{len(grid)} cells, {len(grid) - len(todo)} on record, {len(todo)} to run", flush=True)
         for i, cell in enumerate(todo, 1):
             print(f"[{i}/{len(todo)}]", flush=True)

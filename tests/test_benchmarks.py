@@ -20,3 +20,29 @@ def test_a_folder_as_out_is_refused_when_the_arguments_are_parsed(script, tmp_pa
     assert run.returncode == 2
     assert f"argument --out: {tmp_path} is a folder" in run.stderr
     assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_git_revision_marks_changed_folders_but_not_untracked_links(tmp_path, monkeypatch):
+    """A checkout that links jaeger_marl/agents to agents/ runs the committed code; an untracked
+    module or an edit is a change."""
+    sys.path.insert(0, str(BENCHMARKS))
+    try:
+        import provenance
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+    git = lambda *args: subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+                                       cwd=tmp_path, check=True, capture_output=True)
+    for path in ("jaeger_marl/core.py", "agents/policy.py", "benchmarks/bench.py"):
+        (tmp_path / path).parent.mkdir(exist_ok=True)
+        (tmp_path / path).write_text("x = 1\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-q", "-m", "first")
+    rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=tmp_path, check=True,
+                         capture_output=True, text=True).stdout.strip()
+    monkeypatch.setattr(provenance, "HERE", tmp_path / "benchmarks")
+    (tmp_path / "jaeger_marl" / "agents").symlink_to("../agents")
+    assert provenance.git_revision() == rev
+    (tmp_path / "jaeger_marl" / "extra.py").write_text("y = 2\n")
+    (tmp_path / "agents" / "policy.py").write_text("x = 2\n")
+    assert provenance.git_revision() == f"{rev} (agents/, jaeger_marl/ modified)"
