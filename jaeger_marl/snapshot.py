@@ -2,7 +2,9 @@
 
 An object's snapshot is every numpy array it owns (views are skipped: they follow their base),
 the named integer scalars, and its random generator's state. Arrays an object no longer owns are
-named as ``retired`` on restore, so checkpoints written by earlier versions still load.
+named as ``retired`` on restore, so checkpoints written by earlier versions still load. A snapshot
+that lacks a field is refused, except the ``derived`` ones the caller recomputes: a partial
+restore would go on from a state that never existed.
 """
 
 from __future__ import annotations
@@ -12,15 +14,24 @@ from typing import Any, Iterable
 import numpy as np
 
 
+def _owned_arrays(obj: Any) -> dict[str, np.ndarray]:
+    return {k: v for k, v in vars(obj).items() if isinstance(v, np.ndarray) and v.base is None}
+
+
 def take(obj: Any, scalars: Iterable[str] = ()) -> dict[str, Any]:
-    state = {k: v.copy() for k, v in vars(obj).items() if isinstance(v, np.ndarray) and v.base is None}
+    state = {k: v.copy() for k, v in _owned_arrays(obj).items()}
     state.update({k: getattr(obj, k) for k in scalars})
     state["rng"] = obj.rng.bit_generator.state
     return state
 
 
-def restore(obj: Any, state: dict[str, Any], scalars: Iterable[str] = (), retired: Iterable[str] = ()) -> None:
+def restore(obj: Any, state: dict[str, Any], scalars: Iterable[str] = (), retired: Iterable[str] = (),
+            derived: Iterable[str] = ()) -> None:
     scalars, retired = set(scalars), set(retired)
+    missing = sorted({*_owned_arrays(obj), *scalars, "rng"}.difference(state, derived))
+    if missing:
+        raise ValueError(f"snapshot of a {type(obj).__name__} lacks {missing}: not a state_dict() of "
+                         "this version (a partial restore would not continue the saved run)")
     for key, value in state.items():
         if key in retired:
             continue

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import pickle
 import re
+import shutil
 from pathlib import Path
 
 import mujoco
@@ -218,6 +219,33 @@ def test_from_mjcf_reproduces_builtin_h1_metadata():
     # picklable (vector-env workers copy envs so), and the copy builds the same model
     copied = pickle.loads(pickle.dumps(robot)).spec().compile()
     np.testing.assert_array_equal(copied.actuator_gainprm, model.actuator_gainprm)
+
+
+def test_from_mjcf_expands_includes_relative_to_the_main_file(tmp_path, monkeypatch):
+    """A scene that includes the robot (Menagerie's scene.xml style), loaded from another folder:
+    the included file's meshes are stripped and its path is the main file's folder's."""
+    h1 = get_robot("h1")
+    (tmp_path / "robot").mkdir()
+    shutil.copy(reference_path("h1"), tmp_path / "robot" / "h1.xml")
+    scene = tmp_path / "scene.xml"
+    scene.write_text('<mujoco model="scene"><include file="robot/h1.xml"/><worldbody>'
+                     '<geom name="floor" type="plane" size="0 0 0.05"/></worldbody></mujoco>')
+    monkeypatch.chdir(tmp_path / "robot")
+    robot = from_mjcf(scene, upper=h1.upper, lower=h1.lower, feet=H1_FEET)
+    assert robot.joint_names == h1.joint_names
+    np.testing.assert_allclose(robot.torque_limit, h1.torque_limit)
+    model = load_mjcf_without_meshes(scene).compile()
+    assert model.ngeom > 0 and "floor" in [model.geom(g).name for g in range(model.ngeom)]
+    looped = tmp_path / "loop.xml"
+    looped.write_text('<mujoco><include file="loop.xml"/></mujoco>')
+    with pytest.raises(ValueError, match="loop.xml.*includes itself"):
+        load_mjcf_without_meshes(looped)
+    with pytest.raises(ValueError, match="feet: give the"):
+        from_mjcf(scene, upper=h1.upper, lower=h1.lower, feet=("left_ankle_link",))
+    missing = tmp_path / "missing.xml"
+    missing.write_text('<mujoco><include file="absent.xml"/></mujoco>')
+    with pytest.raises(FileNotFoundError, match="absent.xml"):
+        load_mjcf_without_meshes(missing)
 
 
 def test_from_mjcf_reads_torque_limits_of_position_servos_from_their_force_range(tmp_path):

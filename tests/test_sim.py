@@ -246,10 +246,19 @@ def test_off_leaves_everything_nominal(sims):
     dict(friction=(-1.0, -0.5)), dict(link_mass_scale=(-1.0, -0.5)), dict(link_mass_scale=(0.0, 1.0)),
     dict(kp_scale=(-2.0, -1.0)), dict(kd_scale=(-0.5, 1.0)), dict(push_velocity=float("nan")),
     dict(push_velocity=-1.0),
+    # the same checks for ranges given as lists or arrays, and for ranges that are not pairs
+    dict(friction=[float("nan"), 1.0]), dict(kd_scale=np.array([1.25, -0.5])), dict(friction=(0.2, 0.5, 1.1)),
+    dict(kp_scale="wide"), dict(push_interval=float("inf")),
 ])
 def test_invalid_randomization_rejected(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         Randomization(**bad)
+
+
+def test_randomization_ranges_given_as_lists_are_stored_as_float_pairs():
+    config = Randomization(friction=[0.3, 0.9], kp_scale=np.array([0.8, 1.2]))
+    assert config.friction == (0.3, 0.9) and config.kp_scale == (0.8, 1.2)
+    assert all(type(v) is float for v in config.kp_scale)
 
 
 def test_a_push_interval_shorter_than_a_policy_step_is_refused():
@@ -680,3 +689,9 @@ def test_state_dict_continues_exactly_and_loads_earlier_versions(sims):
     np.testing.assert_array_equal(rollout(sim, 6, seed=9)[-1]["qpos"], first[-1]["qpos"])
     with pytest.raises(ValueError, match="snapshot field '_unknown'"):
         sim.load_state_dict({**saved, "_unknown": np.zeros(2)})
+    # a snapshot that lacks a field would go on with this sim's values of it (its delays here)
+    partial = {k: v for k, v in saved.items() if k not in ("delay_substeps", "_lag", "rng")}
+    with pytest.raises(ValueError, match=r"lacks \['_lag', 'delay_substeps', 'rng'\]"):
+        sim.load_state_dict(partial)
+    with pytest.raises(ValueError, match="lacks"):
+        sim.load_state_dict({})

@@ -571,6 +571,9 @@ def test_reset_rejects_masks_and_bad_indices_before_changing_anything(tasks):
         task.reset(np.array([False, False, True]))
     with pytest.raises(ValueError, match=r"indices must be in \[0, 3\)"):
         task.reset([-1])
+    for fractional in ([1.9], ["2"]):  # cast to int they named worlds 1 and 2
+        with pytest.raises(ValueError, match="give integer indices"):
+            task.reset(fractional)
     for name, value in before.items():
         np.testing.assert_array_equal(getattr(task, name), value)
 
@@ -579,6 +582,24 @@ def expected_world_info(task, world: int) -> list[float]:
     """What ``world_info`` documents, read from the task's own arrays."""
     terms = [float(values[world]) for values in task.reward_terms.values()]
     return [*terms, float(task.sim.diverged[world]), float(task.steps[world])]
+
+
+def test_state_dict_restores_the_infos_and_refuses_a_partial_snapshot(tasks):
+    """A snapshot from before the info row was kept loads with its infos rebuilt from the
+    restored state; one without a field the task owns is refused, nothing restored."""
+    task = tasks(n=3)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        task.step(random_actions(task, rng))
+    saved, infos = task.state_dict(), [task.world_info(w) for w in range(3)]
+    for _ in range(3):
+        task.step(random_actions(task, rng))
+    earlier = {"task": {k: v for k, v in saved["task"].items() if k != "info_values"}, "sim": saved["sim"]}
+    task.load_state_dict(earlier)
+    assert [task.world_info(w) for w in range(3)] == infos == [expected_world_info(task, w) for w in range(3)]
+    partial = {"task": {k: v for k, v in saved["task"].items() if k != "clip_time"}, "sim": saved["sim"]}
+    with pytest.raises(ValueError, match=r"WbcTask lacks \['clip_time'\]"):
+        task.load_state_dict(partial)
 
 
 def test_a_new_episode_is_not_flagged_diverged(tasks, tmp_path, monkeypatch):

@@ -2,7 +2,8 @@
 
 The model carries what the simulator reads every step, so no Python runs per physics substep:
 position servos (kp, kv, torque limit as force range) run PD inside MuJoCo, and sensors give the
-IMU (gyro, velocimeter, orientation) and per-foot sole position, velocity and net contact force.
+IMU (gyro, velocimeter, orientation) and per-foot sole position and velocity. The feet's net
+contact-force sensors need the ground, so the scene adds them (``sim.scene.build_scene``).
 """
 
 from __future__ import annotations

@@ -4,8 +4,8 @@ Kinematics and inertials: Unitree ``unitree_mujoco/unitree_robots/h1_2/h1_2_hand
 whose knee range (-0.12, 2.19) we keep. The wrist roll/pitch/yaw links are fixed, as in
 unitree_rl_gym's 21-DoF H1-2 ("we fix all the joints in the hands, wrists and the elbow roll
 joints"), and their mass is lumped onto the elbow link. PD gains: unitree_rl_gym ``h1_2_config.py``
-@30dcc48 (the 21-DoF task). Leg default angles, dt x decimation: the current unitree_rl_gym H1-2
-config / ``deploy_mujoco/configs/h1_2.yaml``. Collision primitives are ours (the references use
+@30dcc48 (the 21-DoF task). Leg default angles: unitree_rl_gym H1-2 config @bd00c6a and
+``deploy_mujoco/configs/h1_2.yaml``; dt x decimation: @bd00c6a (the deploy config uses 0.002 x 10). Collision primitives are ours (the references use
 meshes); the foot footprint follows ``h1_2_simplified.urdf``. See docs/robots.md.
 """
 
@@ -155,8 +155,8 @@ H1_2 = RobotTable(
         "fixed wrists (21 DoF)": "unitree_rl_gym legged_gym/envs/h1_2/README.md",
         "velocity limits": "unitree_rl_gym resources/robots/h1_2/h1_2_simplified.urdf",
         "PD gains": "unitree_rl_gym legged_gym/envs/h1_2/h1_2_config.py @30dcc48 (21 DoF)",
-        "leg default pose, dt x decimation": "unitree_rl_gym h1_2_config.py @bd00c6a, "
-                                             "deploy/deploy_mujoco/configs/h1_2.yaml",
+        "leg default pose": "unitree_rl_gym h1_2_config.py @bd00c6a, deploy/deploy_mujoco/configs/h1_2.yaml",
+        "dt x decimation": "unitree_rl_gym h1_2_config.py @bd00c6a",
         "foot footprint": "unitree_rl_gym h1_2_simplified.urdf (cylinders at z=-0.04)",
     },
 )

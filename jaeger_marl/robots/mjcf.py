@@ -19,9 +19,7 @@ from .builder import ROBOT_CONAFFINITY, ROBOT_CONTYPE, add_standard_sensors
 from .robot import Robot
 
 
-def load_mjcf_without_meshes(path: str | Path) -> mujoco.MjSpec:
-    """Parse an MJCF file with every mesh asset and mesh geom removed (mesh files not needed)."""
-    path = Path(path)
+def _read_mujoco_xml(path: Path) -> ET.Element:
     if not path.is_file():
         raise FileNotFoundError(f"MJCF file not found: {path}")
     try:
@@ -30,6 +28,36 @@ def load_mjcf_without_meshes(path: str | Path) -> mujoco.MjSpec:
         raise ValueError(f"{path}: not valid XML: {exc}") from exc
     if root.tag != "mujoco":
         raise ValueError(f"{path}: root element is <{root.tag}>, expected <mujoco>")
+    return root
+
+
+def _expand_includes(element: ET.Element, model_dir: Path, chain: tuple[Path, ...]) -> None:
+    """Replace every ``<include file=...>`` by the included file's elements, as MuJoCo does (paths
+    relative to the main file's folder), so that their meshes are stripped too and the string
+    the spec is parsed from needs no files."""
+    for index, child in reversed(list(enumerate(element))):
+        if child.tag != "include":
+            _expand_includes(child, model_dir, chain)
+            continue
+        if child.get("file") is None:
+            raise ValueError(f"{chain[-1]}: <include> without a file attribute")
+        path = (model_dir / child.get("file")).resolve()
+        if path in chain:
+            raise ValueError(f"{chain[-1]}: <include file={child.get('file')!r}> includes itself "
+                             f"(through {' -> '.join(p.name for p in chain)})")
+        included = _read_mujoco_xml(path)
+        _expand_includes(included, model_dir, (*chain, path))
+        element.remove(child)
+        for offset, item in enumerate(included):
+            element.insert(index + offset, item)
+
+
+def load_mjcf_without_meshes(path: str | Path) -> mujoco.MjSpec:
+    """Parse an MJCF file, its ``<include>`` files expanded, with every mesh asset and mesh geom
+    removed (mesh files not needed)."""
+    path = Path(path)
+    root = _read_mujoco_xml(path)
+    _expand_includes(root, path.parent, (path.resolve(),))
     for parent in root.iter():
         for child in list(parent):
             if child.tag == "mesh" or (child.tag == "geom" and (
@@ -145,6 +173,8 @@ def from_mjcf(
     taken from the file (:func:`_torque_limit`); every hinge needs a range holding its default.
     """
     path = Path(path)
+    if isinstance(feet, str) or len(feet) != 2:
+        raise ValueError(f"feet: give the (left, right) foot body names, got {feet!r}")
     probe = load_mjcf_without_meshes(path)
     base = _free_body(probe)
     model = probe.compile()

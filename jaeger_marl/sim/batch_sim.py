@@ -222,10 +222,12 @@ class BatchSim:
 
     def world_ids(self, worlds: Sequence[int] | np.ndarray) -> np.ndarray:
         """``worlds`` as checked int64 indices; a ValueError for a boolean mask (cast to int,
-        [F, F, T] would name worlds 0, 0, 1) or an index out of range."""
+        [F, F, T] would name worlds 0, 0, 1), non-integer indices or an index out of range."""
         given = np.asarray(worlds)
         if given.dtype == bool:
             raise ValueError("worlds: give indices (e.g. np.flatnonzero(mask)), not a boolean mask")
+        if given.size and given.dtype.kind not in "iu":  # 2.7 would name world 2, "2" world 2
+            raise ValueError(f"worlds: give integer indices, got {given.dtype} {given.reshape(-1)[:4].tolist()}")
         ids = given.astype(np.int64).reshape(-1)
         if ids.size and (ids.min() < 0 or ids.max() >= self.num_worlds):
             raise ValueError(f"worlds: indices must be in [0, {self.num_worlds}), got {ids.tolist()}")
@@ -279,7 +281,7 @@ class BatchSim:
         return snapshot.take(self, scalars=("_head",))
 
     def load_state_dict(self, state: dict) -> None:
-        snapshot.restore(self, state, scalars=("_head",), retired=RETIRED_STATE)
+        snapshot.restore(self, state, scalars=("_head",), retired=RETIRED_STATE, derived=("weight",))
         self.weight[:] = self.mass_scale @ self._link_weights  # snapshots before it was kept
         for w in range(self.num_worlds):
             self._apply_dynamics(w)

@@ -42,10 +42,17 @@ class Randomization:
     def __post_init__(self):
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, tuple):
-                lo, hi = value
-                if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
-                    raise ValueError(f"randomization.{f.name}: invalid range {value}")
+            if f.name in ("push_interval", "push_velocity") or value is None:  # not ranges
+                continue
+            # A list or array is a range too (a frozen field is set through object.__setattr__).
+            try:
+                lo, hi = (float(v) for v in value)
+            except (TypeError, ValueError):
+                raise ValueError(f"randomization.{f.name}: give a (low, high) pair or None, "
+                                 f"got {value!r}") from None
+            if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+                raise ValueError(f"randomization.{f.name}: invalid range {value}")
+            object.__setattr__(self, f.name, (lo, hi))
         # Lower bounds that keep the physics meaningful: a scale or friction below them makes
         # every world diverge or its servos push the wrong way.
         for name, lowest, strict in (("control_delay", 0.0, False), ("friction", 0.0, False),
@@ -55,8 +62,9 @@ class Randomization:
             if value is not None and (value[0] <= lowest if strict else value[0] < lowest):
                 raise ValueError(f"randomization.{name} must be {'>' if strict else '>='} {lowest:g}, "
                                  f"got {value}")
-        if self.push_interval is not None and not self.push_interval > 0:
-            raise ValueError(f"randomization.push_interval must be > 0, got {self.push_interval}")
+        if self.push_interval is not None and not (np.isfinite(self.push_interval) and self.push_interval > 0):
+            raise ValueError(f"randomization.push_interval must be a finite time > 0 or None (no pushes), "
+                             f"got {self.push_interval}")
         if not (np.isfinite(self.push_velocity) and self.push_velocity >= 0):
             raise ValueError(f"randomization.push_velocity must be a finite speed >= 0, got {self.push_velocity}")
 

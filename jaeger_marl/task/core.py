@@ -213,8 +213,13 @@ class WbcTask:
         return {"task": snapshot.take(self, scalars=("_slot",)), "sim": self.sim.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
-        snapshot.restore(self, state["task"], scalars=("_slot",))
+        snapshot.restore(self, state["task"], scalars=("_slot",), derived=("info_values",))
         self.sim.load_state_dict(state["sim"])
+        # The infos' row, as the kernels write it (snapshots before 2026-12-24 lack it).
+        active = self._active_rows.size
+        self.info_values[:, :active] = self._term_values[self._active_rows].T
+        self.info_values[:, active] = self.sim.diverged
+        self.info_values[:, active + 1] = self.steps
 
     # ------------------------------------------------------------------------- observation views
     def _recent(self, steps: int) -> slice:
