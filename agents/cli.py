@@ -49,6 +49,7 @@ def load_actor_critic(checkpoint_path: str | Path):
             raise ValueError(f"{checkpoint_path}: the {name!r} weights do not fit the checkpoint's own "
                              f"config ({type(exc).__name__}: {detail})") from None
         ckpt.refuse_non_finite(module, f"{checkpoint_path}: the {name!r} weights")
+        module.to(cfg.run.device)  # loaded on the CPU; it acts in an env on the run's device
     return cfg, policy, widths
 
 

@@ -24,12 +24,14 @@ its own transformer memory (see :mod:`.policy`), and read back by :class:`BaseKL
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Optional
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.trainers import DefaultOptimizationStepper, TrainerHookBase
 
+from ..task.config import check_amplitude_scale
 from .config import CurriculumConfig
 from .policy import ActorCritic, memory_keys
 
@@ -53,6 +55,13 @@ def check_curriculum(cfg: CurriculumConfig) -> None:
             and cfg.base_fraction + cfg.init_fraction <= 1):
         raise ValueError("curriculum.base_fraction and init_fraction must be in [0, 1] and sum to "
                          f"at most 1, got {cfg.base_fraction} and {cfg.init_fraction}")
+    try:  # read when init begins, after the whole base budget: checked now
+        check_amplitude_scale(cfg.init_amplitude)
+    except ValueError as exc:
+        raise ValueError(f"curriculum.init_amplitude: {exc}") from None
+    for name in ("mse_coeff", "kl_coeff"):
+        if not getattr(cfg, name) >= 0:
+            raise ValueError(f"curriculum.{name} must be >= 0, got {getattr(cfg, name)}")
 
 
 def needs_base_companion(cfg: CurriculumConfig) -> bool:
@@ -183,6 +192,17 @@ class Curriculum(TrainerHookBase):
             self.stepper.ppo_actors = None
             self.stepper.stage_aux = {}
 
+    def _reset_held_exploration(self) -> None:
+        """Leaving base with one actor for the whole body (``single``): PPO's entropy bonus raised
+        the std of its upper-body actions while the env held the upper body, and nothing pulled it
+        back (nothing those actions did reached the reward). They start the next stage at the
+        initial std, as the dual architecture's upper actor, which base leaves untouched, does."""
+        if self.policy.architecture != "single":
+            return
+        upper = torch.as_tensor(self.policy.groups["upper"])
+        with torch.no_grad():
+            self.policy.nets["whole"].head.log_std[upper] = math.log(self.policy.model.init_std)
+
     def _continue_base_memory(self) -> None:
         """The companion's memory was built by its network before the snapshot, and a memory
         cannot be shared between networks: the new base continues from the memory of the
@@ -202,6 +222,8 @@ class Curriculum(TrainerHookBase):
                        and self._episode_s >= self.cfg.base_until_episode_s)
         if spent or good_enough:
             self.stage_start = frames
+            if self.stage == "base":
+                self._reset_held_exploration()
             self._enter(self.index + 1, snapshot_base=True)
             print(f"\ncurriculum: stage {self.stage!r} from {frames:,} frames", flush=True)
 

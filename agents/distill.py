@@ -118,12 +118,16 @@ class DistillRun:
                            companions={TEACHER: teacher_cfg.model})
             if self.student is None:
                 self.student = build_policy(env, self.cfg.model)
+                for module in self.student.modules().values():
+                    module.to(env.device)
             teacher = build_policy(env, teacher_cfg.model)
             for name, module in teacher.modules().items():
                 module.load_state_dict(modules[name])
+                module.to(env.device)
             companion = teacher.frozen_copy(TEACHER)
             collectors.append(Collector(env, TensorDictSequential(self.student.acting, companion),
                                         frames_per_batch=half, total_frames=total_frames // 2,
+                                        device=env.device,
                                         exploration_type=ExplorationType.DETERMINISTIC,
                                         auto_register_policy_transforms=False,
                                         return_same_td=True))  # MixedCollector copies out

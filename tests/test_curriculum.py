@@ -42,9 +42,15 @@ def test_stage_lists_are_checked():
         check_stages(("base", "warmup"))
 
 
-def test_bad_stage_fractions_fail_before_the_run_directory_exists(tmp_path):
-    cfg = tiny("jaeger", "curriculum.base_fraction=0.8", "curriculum.init_fraction=0.4")
-    with pytest.raises(ValueError, match="sum to at most 1"):
+@pytest.mark.parametrize("settings, message", [
+    (("curriculum.base_fraction=0.8", "curriculum.init_fraction=0.4"), "sum to at most 1"),
+    # read only when init begins, after the whole base budget
+    (("curriculum.init_amplitude=3.0",), r"curriculum.init_amplitude: amplitude_scale must be in \[0, 2\]"),
+    (("curriculum.kl_coeff=-1",), "curriculum.kl_coeff must be >= 0"),
+])
+def test_bad_curriculum_settings_fail_before_the_run_directory_exists(tmp_path, settings, message):
+    cfg = tiny("jaeger", *settings)
+    with pytest.raises(ValueError, match=message):
         MappoRun(cfg, tmp_path / "run", progress_bar=False)
     assert not (tmp_path / "run").exists()
 
@@ -203,6 +209,34 @@ def test_single_transformer_acts_for_the_whole_body():
     loc, _ = policy.gaussian(flat.clone(), "upper")
     assert loc.shape[-1] == robot.upper_idx.size
     env.close()
+
+
+def test_single_transformer_leaves_base_with_the_initial_upper_body_std(tmp_path):
+    """In base the env holds the upper body, so the whole-body actor's upper std only took the
+    entropy bonus; the next stage starts it where the dual architecture's upper actor still is."""
+    cfg = tiny("jaeger-single", "run.total_frames=512", "curriculum.base_fraction=0.5",
+               "curriculum.init_fraction=0", "curriculum.stages=['base', 'rl']", "ppo.entropy_coeff=1.0")
+    run = MappoRun(cfg, tmp_path / "run", progress_bar=False)
+    curriculum, log_std = run.hooks["curriculum"], run.policy.nets["whole"].head.log_std
+    robot, initial = run.env.base_env.task.robot, np.log(cfg.model.init_std)
+    seen = {}
+
+    def after_each_update():  # the last one in base is its end, before the curriculum moves on
+        if curriculum.stage == "base":
+            seen["base"] = log_std.detach().clone()
+
+    def after_the_curriculum():
+        if curriculum.stage == "rl" and "rl" not in seen:
+            seen["rl"] = log_std.detach().clone()
+
+    run.trainer.register_op("post_optim", after_each_update)
+    run.trainer.register_op("post_steps", after_the_curriculum)
+    run.train()
+    run.close()
+    up, low = robot.upper_idx, robot.lower_idx
+    assert (seen["base"][up] > initial + 1e-3).all()  # the bonus had raised them
+    np.testing.assert_allclose(seen["rl"][up].numpy(), initial, rtol=0, atol=1e-7)
+    torch.testing.assert_close(seen["rl"][low], seen["base"][low], rtol=0, atol=0)  # lower kept
 
 
 # ------------------------------------------------------------------ the rsl_rl baseline
