@@ -32,6 +32,7 @@ from jaeger_marl.agents.onnx_policy import OnnxPolicy
 from jaeger_marl.agents.policy import build_policy
 from jaeger_marl.agents.trainer import make_env
 from jaeger_marl.atomic import atomic_write
+from jaeger_marl.cli_args import positive_int
 from provenance import LoadMeter, git_revision, machine, results_file
 
 RESULTS = Path(__file__).with_name("results")
@@ -85,8 +86,8 @@ def measure(preset: str, rounds: int, steps: int, tmp: Path) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--presets", default="cpu,paper")
-    parser.add_argument("--rounds", type=int, default=7)
-    parser.add_argument("--steps", type=int, default=500, help="policy steps per round and runtime")
+    parser.add_argument("--rounds", type=positive_int, default=7)
+    parser.add_argument("--steps", type=positive_int, default=500, help="policy steps per round and runtime")
     parser.add_argument("--out", type=results_file, default=RESULTS / "deploy.md")
     args = parser.parse_args()
     rows = []

@@ -14,13 +14,14 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-from jaeger_marl.atomic import atomic_write
+from jaeger_marl.atomic import atomic_path, atomic_write
+from jaeger_marl.cli_args import positive_float
+from provenance import git_revision, machine
 
 OUT = Path(__file__).with_name("results") / "learning"
 
@@ -42,8 +43,10 @@ def last_value(metrics_csv: Path, metric: str) -> tuple[int, float]:
     return last
 
 
-def summarise(run_dir: Path, command: list[str]) -> str:
-    """``command``: the training command line(s) the run recorded (one per invocation)."""
+def summarise(run_dir: Path, command: list[str], made_here: bool) -> str:
+    """``command``: the training command line(s) the run recorded (one per invocation);
+    ``made_here``: trained by this invocation, so this checkout and machine made it (a run given
+    with --from-run records neither)."""
     rows = json.loads((run_dir / "eval.json").read_text())
     frames, _ = last_value(run_dir / "metrics.csv", "episode_length")
     config = json.loads((run_dir / "config.json").read_text())
@@ -56,19 +59,23 @@ def summarise(run_dir: Path, command: list[str]) -> str:
                      if l.split(",")[1] == "episode_length")
     _, final_len = last_value(run_dir / "metrics.csv", "episode_length")
     _, final_ret = last_value(run_dir / "metrics.csv", "episode_return")
+    finished = datetime.date.fromtimestamp((run_dir / "eval.json").stat().st_mtime)
+    origin = (f"git {git_revision()}; {machine()}" if made_here else
+              "code and machine not recorded (summarised with --from-run)")
     return "\n".join([
         "# Demonstrated learning: H1, root mode, flat ground",
         "",
         *[f"Command: `{line}`  " for line in command],
         f"Summary: `python {' '.join(sys.argv)}`  ",
-        f"Date: {datetime.date.today()}; {frames:,} training frames; {os.cpu_count()}-core CPU (torch on "
+        f"Date: {finished}; {origin}; {frames:,} training frames (torch on "
         f"{run['torch_threads']} thread(s) while collecting and {run.get('update_threads', 1) or 'every core'} "
         f"during the update, MuJoCo pool {config['task'].get('nthread', 1)} threads).",
         "",
         f"Training episodes (finished in a batch, stochastic actions): mean length {first_len:.0f} -> "
         f"{final_len:.0f} steps of 20 ms; final mean return {final_ret:.1f}.",
         "",
-        "Evaluation after training: 32 robots, one 10 s episode each, deterministic actions, same "
+        f"Evaluation after training: {run['eval_episodes']} robots, one {run['eval_seconds']:g} s episode "
+        "each, deterministic actions, same "
         "worlds and seed for both policies. E_* are mean errors over the frames a robot is up; "
         "mean_return is the shared reward summed over each robot's episode.",
         "",
@@ -81,7 +88,7 @@ def summarise(run_dir: Path, command: list[str]) -> str:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--minutes", type=float, default=30.0)
+    parser.add_argument("--minutes", type=positive_float, default=30.0)
     parser.add_argument("--run-dir", default="runs/learning-demo")
     parser.add_argument("--from-run", help="summarise this finished run instead of training")
     parser.add_argument("--set", action="append", default=[], help="extra config overrides")
@@ -95,10 +102,10 @@ def main() -> int:
                          f"{run_dir}, or pass another --run-dir")
         train(run_dir, args.minutes, args.set)
     command = (run_dir / "command.txt").read_text().strip().splitlines()
-    OUT.mkdir(parents=True, exist_ok=True)
     for name in ("learning_curve.png", "eval.json", "config.json", "metrics.csv"):
-        shutil.copy(run_dir / name, OUT / name)
-    summary = summarise(run_dir, command)
+        with atomic_path(OUT / name) as tmp:  # a kill mid-copy leaves the previous file
+            shutil.copyfile(run_dir / name, tmp)
+    summary = summarise(run_dir, command, made_here=not args.from_run)
     with atomic_write(OUT / "README.md") as f:  # last: the files it describes are in place
         f.write(summary.encode())
     print(summary)

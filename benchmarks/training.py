@@ -17,10 +17,8 @@ import argparse
 import datetime
 import itertools
 import os
-import platform
 import shutil
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -33,7 +31,8 @@ from jaeger_marl.agents.threads import torch_threads
 from jaeger_marl.agents.trainer import MappoRun, make_env
 from jaeger_marl.atomic import atomic_write
 from deploy import policy_runtimes, seconds_per_step
-from provenance import results_file
+from jaeger_marl.cli_args import positive_int
+from provenance import git_revision, machine, results_file
 
 RESULTS = Path(__file__).with_name("results")
 
@@ -102,13 +101,11 @@ def inference_latency(cfg, repeats: int = 2000) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--presets", default="cpu,paper")
-    parser.add_argument("--worlds", type=int, default=64)
-    parser.add_argument("--batches", type=int, default=6)
+    parser.add_argument("--worlds", type=positive_int, default=64)
+    parser.add_argument("--batches", type=positive_int, default=6)
     parser.add_argument("--out", type=results_file, default=RESULTS / "training.md")
     parser.add_argument("--tmp", default="/tmp/jaeger-training-bench")
     args = parser.parse_args()
-    cpu = subprocess.run(["sh", "-c", "grep -m1 'model name' /proc/cpuinfo | cut -d: -f2"],
-                         capture_output=True, text=True).stdout.strip() or platform.processor()
     rows = []
     for preset in args.presets.split(","):
         cfg = load_config(preset, [f"run.num_worlds={args.worlds}",
@@ -133,7 +130,7 @@ def main() -> int:
         "# Training throughput and policy latency",
         "",
         f"Command: `python {' '.join(sys.argv)}`  ",
-        f"Machine: {cpu}, {os.cpu_count()} cores; torch {torch.__version__}; "
+        f"Machine: {machine()}; git {git_revision()}; torch {torch.__version__}; "
         f"{datetime.date.today()}  ",
         f"H1, root mode, N = {args.worlds} worlds, frames per batch = 48 x N; the training rate includes "
         "collection, GAE and the PPO update (2 epochs x 4 minibatches), recipe `rl` (plain MAPPO; "

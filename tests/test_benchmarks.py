@@ -46,3 +46,17 @@ def test_git_revision_marks_changed_folders_but_not_untracked_links(tmp_path, mo
     (tmp_path / "jaeger_marl" / "extra.py").write_text("y = 2\n")
     (tmp_path / "agents" / "policy.py").write_text("x = 2\n")
     assert provenance.git_revision() == f"{rev} (agents/, jaeger_marl/ modified)"
+
+
+@pytest.mark.parametrize("script, option", [("training", "--batches"), ("training", "--worlds"),
+                                            ("deploy", "--rounds"), ("deploy", "--steps"),
+                                            ("learning", "--minutes"), ("distillation", "--frames"),
+                                            ("tracking", "--episodes"), ("tracking", "--seconds")])
+def test_non_positive_sizes_are_refused_when_the_arguments_are_parsed(script, option, tmp_path):
+    """They failed after minutes of work (a division by zero, an empty min) or, for
+    learning.py --minutes 0, started a run without a time limit."""
+    run = subprocess.run([sys.executable, str(BENCHMARKS / f"{script}.py"), option, "0"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2
+    assert f"argument {option}: expected a" in run.stderr and "got 0" in run.stderr
+    assert list(tmp_path.iterdir()) == []  # nothing written
