@@ -78,6 +78,19 @@ def load_policy(checkpoint_path: str | Path):
     return cfg, policy.acting
 
 
+def _policy_in_mode(args: argparse.Namespace):
+    """``load_policy``, switched to ``--mode`` when given (a distilled student acts in both)."""
+    cfg, actor = load_policy(args.checkpoint)
+    if args.mode:
+        cfg.in_mode(args.mode)
+    return cfg, actor
+
+
+def _add_mode_option(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument("--mode", choices=("root", "pose"),
+                        help=f"{what} in this mode instead of the training mode (distilled students)")
+
+
 def compare(cfg, actor, episodes: int, seconds: float, seed: int) -> dict[str, dict[str, float]]:
     """Evaluation rows for the trained policy and the zero-action baseline, same worlds and seed."""
     from .evaluate import evaluate
@@ -207,9 +220,7 @@ def _eval(args: argparse.Namespace) -> int:
     _require_train_extra(args.command)
     from .evaluate import markdown_table
 
-    cfg, actor = load_policy(args.checkpoint)
-    if args.mode:
-        cfg.in_mode(args.mode)
+    cfg, actor = _policy_in_mode(args)
     rows = compare(cfg, actor, args.episodes, args.seconds, args.seed)
     print(f"{cfg.run.robot}, {cfg.run.mode} mode: {args.episodes} robots x {args.seconds:g} s")
     print(markdown_table(rows))
@@ -266,7 +277,7 @@ def _play(args: argparse.Namespace) -> int:
     encode = {"macro_block_size": 1} if out.suffix.lower() in FFMPEG_SUFFIXES else {}
     if encode and (args.width % 2 or args.height % 2):
         raise ValueError(f"--width/--height: a {out.suffix} video needs even sides, got {args.width}x{args.height}")
-    cfg, actor = load_policy(args.checkpoint)
+    cfg, actor = _policy_in_mode(args)
     cfg.task["episode_length_s"] = args.seconds
     env = make_env(cfg, num_worlds=1, seed=args.seed)
     task = env.base_env.task
@@ -310,8 +321,7 @@ def add_commands(sub) -> None:
     ev.add_argument("--seconds", type=positive_float, default=10.0)
     ev.add_argument("--seed", type=int, default=12345)
     ev.add_argument("--json", type=output_file("eval.json"), help="also write the metrics to this file")
-    ev.add_argument("--mode", choices=("root", "pose"),
-                    help="evaluate in this mode instead of the training mode (distilled students)")
+    _add_mode_option(ev, "evaluate")
     ev.set_defaults(func=_eval)
 
     distill = sub.add_parser("distill", help="distil a root-mode and a pose-mode controller into one")
@@ -337,4 +347,5 @@ def add_commands(sub) -> None:
     play.add_argument("--seed", type=int, default=0)
     play.add_argument("--width", type=positive_int, default=640)
     play.add_argument("--height", type=positive_int, default=480)
+    _add_mode_option(play, "act")
     play.set_defaults(func=_play)

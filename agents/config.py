@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import ast
+import copy
 import json
 import math
 import re
@@ -200,6 +201,16 @@ def _coerce(current: Any, value: Any, key: str) -> Any:
     return value
 
 
+def _merge(table: dict[str, Any], overrides: dict[str, Any]) -> None:
+    """Tables within tables merge key by key, as the config's own sections do: a preset's
+    ``task.reward_weights`` keeps its other weights when one is overridden."""
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(table.get(key), dict):
+            _merge(table[key], value)
+        else:
+            table[key] = copy.deepcopy(value)  # later merges must not edit the caller's tables
+
+
 def apply(cfg: TrainConfig, data: dict[str, Any], prefix: str = "") -> None:
     """Merge nested ``data`` into ``cfg``; unknown keys raise naming the key and the valid ones."""
     valid = {f.name for f in fields(cfg)}
@@ -215,7 +226,7 @@ def apply(cfg: TrainConfig, data: dict[str, Any], prefix: str = "") -> None:
         elif isinstance(current, dict):
             if not isinstance(value, dict):
                 raise ValueError(f"{path}: expected a table of settings, got {value!r}")
-            current.update(value)
+            _merge(current, value)
         else:
             setattr(cfg, key, _coerce(_default(cfg, key), value, path))
 

@@ -12,6 +12,12 @@ class MissingExtra(ImportError):
     the pip command, and the command line reports it in one line."""
 
 
+class RenderingUnavailable(RuntimeError):
+    """MuJoCo could not make an OpenGL context for offscreen frames (no display, and MUJOCO_GL
+    not set to a headless backend); the message says what to set, and the command line reports
+    it in one line."""
+
+
 class TrainingDiverged(RuntimeError):
     """An update left non-finite parameters; the run stopped before saving or acting on them
     (the command line reports it in one line)."""

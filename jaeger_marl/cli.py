@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 
-from . import MissingExtra, TrainingDiverged
+from . import MissingExtra, RenderingUnavailable, TrainingDiverged
 from .cli_args import positive_float, positive_int
 
 
@@ -67,11 +68,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _headless_rendering_default() -> None:
+    """On Linux without a display MuJoCo's default OpenGL platform (GLFW) has nothing to open,
+    so offscreen frames (``play --video``) use EGL unless MUJOCO_GL says otherwise. Set before
+    mujoco is imported, which is when MuJoCo reads it."""
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        os.environ.setdefault("MUJOCO_GL", "egl")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    _headless_rendering_default()
     try:
         return args.func(args)
-    except (ValueError, OSError, MissingExtra, TrainingDiverged) as exc:  # OSError: files, folders
+    except (ValueError, OSError, MissingExtra, RenderingUnavailable, TrainingDiverged) as exc:  # OSError: files
         print(f"jaeger-marl: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # what was saved is whole: every file is written atomically

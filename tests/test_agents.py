@@ -17,7 +17,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import step_mdp
 from torchrl.trainers import TrainerHookBase
 
-from jaeger_marl.agents.config import TrainConfig, load_config
+from jaeger_marl.agents.config import TrainConfig, apply, load_config
 from jaeger_marl.agents.evaluate import ROOT_METRICS, evaluate
 from jaeger_marl.agents.hooks import ReturnScale
 from jaeger_marl.agents.mappo import GroupPPOLoss, make_gae, shared_reward
@@ -565,6 +565,20 @@ def test_overrides_reach_the_task():
     env.close()
 
 
+@pytest.mark.parametrize("override", ["task.reward_weights={'alive': 0}", "task.reward_weights.alive=0"])
+def test_an_override_inside_a_preset_table_keeps_its_other_keys(override):
+    """The cpu preset's termination weight stayed only if the alive override did not replace
+    the whole reward_weights table (it fell back to 0 silently)."""
+    preset = load_config("cpu").task["reward_weights"]
+    assert preset["termination"] == -500 and preset["alive"] == 50
+    cfg = load_config("cpu", [override])
+    assert cfg.task["reward_weights"] == {**preset, "alive": 0}
+    data = {"task": {"reward_weights": {"alive": 1.0}}}
+    saved = TrainConfig.from_dict(data)
+    apply(saved, {"task": {"reward_weights": {"termination": -1.0}}})
+    assert data == {"task": {"reward_weights": {"alive": 1.0}}}  # the caller's table is not edited
+
+
 @pytest.mark.parametrize("recipe", ["rl", "jaeger-single"])
 def test_deployed_policy_acts_as_the_training_modules_across_episode_resets(recipe):
     """DeployedPolicy (plain torch, its own memory) gives the deterministic actions of the
@@ -709,6 +723,13 @@ def test_cli_train_eval_play_export(tmp_path, capsys, monkeypatch):
     assert len(frames) == 15 and frames[0].shape == (120, 160, 3)  # 0.3 s at 50 Hz, the size asked
     assert np.abs(frames[-1].astype(int) - frames[0]).mean() > 0.5  # the robot moved on screen
     assert sorted(p.name for p in tmp_path.iterdir()) == ["play.mp4", "run"]  # no temporary left
+    from jaeger_marl.agents import trainer
+
+    modes, make_env_ = [], trainer.make_env  # play --mode acts in the other mode (a student's both)
+    monkeypatch.setattr(trainer, "make_env", lambda cfg, **kw: modes.append(cfg.run.mode) or make_env_(cfg, **kw))
+    assert main(["play", ckpt, "--video", str(video), "--seconds", "0.1", "--width", "64", "--height",
+                 "48", "--mode", "pose"]) == 0 and modes[-1] == "pose"
+    monkeypatch.setattr(trainer, "make_env", make_env_)
     assert main(["play", ckpt, "--video", str(tmp_path / "odd.mp4"), "--width", "161"]) == 2
     assert "even sides" in capsys.readouterr().err and not (tmp_path / "odd.mp4").exists()
     assert main(["eval", str(tmp_path / "missing.pt")]) == 2

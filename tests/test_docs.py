@@ -12,7 +12,8 @@ import pytest
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 
-@pytest.mark.parametrize("script, page", [("gen_env_tables.py", "env.md"), ("gen_robot_tables.py", "robots.md")])
+@pytest.mark.parametrize("script, page", [("gen_env_tables.py", "env.md"), ("gen_robot_tables.py", "robots.md"),
+                                          ("gen_training_tables.py", "training.md")])
 def test_generated_doc_tables_are_current(script, page, tmp_path):
     copy = tmp_path / page
     shutil.copy(DOCS / page, copy)

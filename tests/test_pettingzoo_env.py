@@ -169,6 +169,30 @@ def test_human_mode_without_a_display_is_refused_when_made(monkeypatch):
         humanoid_wbc_v0.parallel_env("h1", render_mode="human")
 
 
+def test_rendering_without_an_opengl_platform_names_mujoco_gl(tmp_path):
+    """In a process with no display and no MUJOCO_GL, MuJoCo's GLFW has nothing to open: the
+    error says what to set instead of MuJoCo's own fatal error. The command line sets EGL there
+    by itself."""
+    import os
+    import subprocess
+    import sys
+
+    script = ("import jaeger_marl\n"
+              "from jaeger_marl import RenderingUnavailable\n"
+              "env = jaeger_marl.parallel_env('h1', render_mode='rgb_array')\n"
+              "env.reset(seed=0)\n"
+              "try:\n    env.render()\nexcept RenderingUnavailable as exc:\n    print('refused:', exc)\n"
+              "from jaeger_marl.cli import _headless_rendering_default\n"
+              "_headless_rendering_default()\n"
+              "import os; print('MUJOCO_GL =', os.environ['MUJOCO_GL'])\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL")}
+    run = subprocess.run([sys.executable, "-c", script], env=env, cwd=tmp_path, capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "refused: offscreen rendering needs an OpenGL context" in run.stdout
+    assert "set MUJOCO_GL=egl" in run.stdout and "MUJOCO_GL = egl" in run.stdout
+
+
 def test_bad_render_mode_rejected():
     with pytest.raises(ValueError, match="render_mode"):
         humanoid_wbc_v0.parallel_env("h1", render_mode="ascii")

@@ -6,6 +6,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from .. import RenderingUnavailable
+
 
 class WorldView:
     """A private ``MjData`` that mirrors one world's state, for rendering or viewing."""
@@ -29,7 +31,13 @@ class WorldRenderer(WorldView):
         super().__init__(sim)
         offscreen = sim.model.vis.global_  # the offscreen framebuffer must hold the frame
         offscreen.offwidth, offscreen.offheight = max(offscreen.offwidth, width), max(offscreen.offheight, height)
-        self._renderer = mujoco.Renderer(sim.model, height=height, width=width)
+        try:
+            self._renderer = mujoco.Renderer(sim.model, height=height, width=width)
+        except mujoco.FatalError as exc:  # no OpenGL platform for this process
+            raise RenderingUnavailable(
+                f"offscreen rendering needs an OpenGL context, and MuJoCo could not make one "
+                f"({exc}); on a machine without a display set MUJOCO_GL=egl (or osmesa) before "
+                f"mujoco is imported") from None
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
         self.camera.trackbodyid = sim.model.body(sim.robot.base_name).id
