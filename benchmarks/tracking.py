@@ -8,8 +8,8 @@ Each cell of the grid (robot x mode x recipe x seed) is one ``jaeger-marl train`
 root mode with random commands in the training ranges) is appended to
 ``benchmarks/results/tracking/cells.json``. Cells already there are skipped and a killed cell's
 run is resumed from its last checkpoint (every ``run.checkpoint_every_frames``, 500k: the
-``budget`` and ``long`` cells start again), so a grid can be completed over several sittings; the tables, the plot and the
-marl-eval JSON are regenerated from every cell on record.
+``budget`` and ``long`` cells start again), so a grid can be completed over several sittings;
+the tables, the plot and the marl-eval JSON are regenerated from every cell on record.
 
     python benchmarks/tracking.py                                   # budget grid: H1, both modes
     python benchmarks/tracking.py --budget long                     # 4x the frames

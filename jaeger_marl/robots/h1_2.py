@@ -5,8 +5,9 @@ whose knee range (-0.12, 2.19) we keep. The wrist roll/pitch/yaw links are fixed
 unitree_rl_gym's 21-DoF H1-2 ("we fix all the joints in the hands, wrists and the elbow roll
 joints"), and their mass is lumped onto the elbow link. PD gains: unitree_rl_gym ``h1_2_config.py``
 @30dcc48 (the 21-DoF task). Leg default angles: unitree_rl_gym H1-2 config @bd00c6a and
-``deploy_mujoco/configs/h1_2.yaml``; dt x decimation: @bd00c6a (the deploy config uses 0.002 x 10). Collision primitives are ours (the references use
-meshes); the foot footprint follows ``h1_2_simplified.urdf``. See docs/robots.md.
+``deploy_mujoco/configs/h1_2.yaml``; dt x decimation: @bd00c6a (the deploy config uses 0.002 x 10).
+Collision primitives are ours (the references use meshes); the foot footprint follows
+``h1_2_simplified.urdf``. See docs/robots.md.
 """
 
 from __future__ import annotations
