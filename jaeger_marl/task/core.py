@@ -215,11 +215,7 @@ class WbcTask:
     def load_state_dict(self, state: dict) -> None:
         snapshot.restore(self, state["task"], scalars=("_slot",), derived=("info_values",))
         self.sim.load_state_dict(state["sim"])
-        # The infos' row, as the kernels write it (snapshots before 2026-12-24 lack it).
-        active = self._active_rows.size
-        self.info_values[:, :active] = self._term_values[self._active_rows].T
-        self.info_values[:, active] = self.sim.diverged
-        self.info_values[:, active + 1] = self.steps
+        kernels.record_info(self._arrays, np.arange(self.num_worlds))
 
     # ------------------------------------------------------------------------- observation views
     def _recent(self, steps: int) -> slice:

@@ -214,6 +214,13 @@ def after_reset(holder, ids, amplitude_scale, hold_upper):
     _record_info(t, ids)
 
 
+@njit(cache=True)
+def record_info(holder, worlds):
+    """The infos' row of ``worlds`` from the task's state, as a step writes it (after a restore:
+    snapshots before 2026-12-24 lack the row)."""
+    _record_info(holder.arrays, worlds)
+
+
 @njit(cache=True, inline="always")
 def _record_info(t, worlds):
     """Each world's info values in one row, which every front-end reads: a one-world info dict is
