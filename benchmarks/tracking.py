@@ -124,12 +124,18 @@ def sample_std(values: np.ndarray) -> float:
     return float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
 
 
+def evaluation(cell: dict) -> tuple[int, float]:
+    """A cell's evaluation size (robots, seconds); cells before 2026-12-18 did not record it and
+    were all evaluated on 32 x 10 s."""
+    return cell.get("episodes", 32), cell.get("seconds", 10.0)
+
+
 def provenance(cells: dict, budget: str, robot: str, mode: str) -> str:
     """Which code, machine and evaluation: the cells' git revisions and machines (recorded since
     2026-12-18), dates and evaluation sizes."""
     mine = [c for c in cells.values() if (c["budget"], c["robot"], c["mode"]) == (budget, robot, mode)]
     seen = lambda key: ", ".join(sorted({str(c.get(key, "not recorded")) for c in mine}))
-    evaluations = sorted({(c.get("episodes", 32), c.get("seconds", 10.0)) for c in mine})
+    evaluations = sorted({evaluation(c) for c in mine})
     return (f"Cells run on {seen('date')}, at git {seen('git')}, on {seen('machine')}; evaluated on "
             + ", ".join(f"{n} robots x {t:g} s" for n, t in evaluations) + ".")
 
@@ -247,11 +253,12 @@ def main() -> int:
         todo = [c for c in grid if cell_key(*c, args.budget) not in cells]
         # A table pools a budget's cells, so they must share one evaluation.
         other = sorted(k for k, c in cells.items() if c["budget"] == args.budget
-                       and (c["episodes"], c["seconds"]) != (args.episodes, args.seconds))
+                       and evaluation(c) != (args.episodes, args.seconds))
         if todo and other:
+            robots, seconds = evaluation(cells[other[0]])
             raise SystemExit(f"{other[0]} ({len(other)} cells of budget {args.budget!r} on record) was "
-                             f"evaluated on {cells[other[0]]['episodes']} robots x "
-                             f"{cells[other[0]]['seconds']:g} s, not {args.episodes} x {args.seconds:g} s; "
+                             f"evaluated on {robots} robots x {seconds:g} s, not {args.episodes} x "
+                             f"{args.seconds:g} s; "
                              "pass the same --episodes and --seconds, or remove those cells from cells.json")
         print(f"{len(grid)} cells, {len(grid) - len(todo)} on record, {len(todo)} to run", flush=True)
         for i, cell in enumerate(todo, 1):
