@@ -13,6 +13,8 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from .held import NUMBER_KINDS
+
 
 def _owned_arrays(obj: Any) -> dict[str, np.ndarray]:
     return {k: v for k, v in vars(obj).items() if isinstance(v, np.ndarray) and v.base is None}
@@ -25,13 +27,37 @@ def take(obj: Any, scalars: Iterable[str] = ()) -> dict[str, Any]:
     return state
 
 
-def restore(obj: Any, state: dict[str, Any], scalars: Iterable[str] = (), retired: Iterable[str] = (),
-            derived: Iterable[str] = ()) -> None:
+def check(obj: Any, state: dict[str, Any], scalars: Iterable[str] = (), retired: Iterable[str] = (),
+          derived: Iterable[str] = ()) -> None:
+    """A ValueError if ``state`` cannot be restored into ``obj``; nothing is changed, so a caller
+    restoring several objects checks them all first and a refused snapshot leaves none half-loaded."""
     scalars, retired = set(scalars), set(retired)
     missing = sorted({*_owned_arrays(obj), *scalars, "rng"}.difference(state, derived))
     if missing:
         raise ValueError(f"snapshot of a {type(obj).__name__} lacks {missing}: not a state_dict() of "
                          "this version (a partial restore would not continue the saved run)")
+    try:
+        type(obj.rng.bit_generator)().state = state["rng"]
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ValueError(f"snapshot of a {type(obj).__name__}: its 'rng' is not a "
+                         f"{type(obj.rng.bit_generator).__name__} state ({exc})") from None
+    for key, value in state.items():
+        if key in retired or key in scalars or key == "rng":
+            continue
+        target = getattr(obj, key, None)
+        if not isinstance(target, np.ndarray) or target.shape != np.shape(value):
+            raise ValueError(f"snapshot field {key!r} does not fit this {type(obj).__name__} "
+                             f"(expected shape {getattr(target, 'shape', None)}, got {np.shape(value)})")
+        if np.asarray(value).dtype.kind not in NUMBER_KINDS:
+            raise ValueError(f"snapshot field {key!r} of a {type(obj).__name__} is not numbers "
+                             f"({np.asarray(value).dtype})")
+
+
+def restore(obj: Any, state: dict[str, Any], scalars: Iterable[str] = (), retired: Iterable[str] = (),
+            derived: Iterable[str] = ()) -> None:
+    """Load ``state`` into ``obj`` in place, after :func:`check` has accepted all of it."""
+    check(obj, state, scalars, retired, derived)
+    scalars, retired = set(scalars), set(retired)
     for key, value in state.items():
         if key in retired:
             continue
@@ -40,8 +66,4 @@ def restore(obj: Any, state: dict[str, Any], scalars: Iterable[str] = (), retire
         elif key in scalars:
             setattr(obj, key, value)
         else:
-            target = getattr(obj, key, None)
-            if not isinstance(target, np.ndarray) or target.shape != np.shape(value):
-                raise ValueError(f"snapshot field {key!r} does not fit this {type(obj).__name__} "
-                                 f"(expected shape {getattr(target, 'shape', None)}, got {np.shape(value)})")
-            target[...] = value
+            getattr(obj, key)[...] = value

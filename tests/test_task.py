@@ -493,6 +493,7 @@ def test_amplitude_scale_range_checked(bad):
     ({"episode_length_s": float("nan")}, "episode_length_s must be finite"),
     ({"dof_vel_scale": float("inf")}, "dof_vel_scale must be finite"),
     ({"standing_probability": 1.5}, r"standing_probability must be in \[0, 1\]"),
+    ({"stance_fraction": 1.0}, r"stance_fraction must be in \[0, 1\): each foot needs a swing phase"),
     ({"reward_weights": {"orientation": float("nan")}}, "reward_weights must be finite"),
 ])
 def test_non_finite_and_meaningless_options_rejected(bad, match):
@@ -600,6 +601,28 @@ def test_state_dict_restores_the_infos_and_refuses_a_partial_snapshot(tasks):
     partial = {"task": {k: v for k, v in saved["task"].items() if k != "clip_time"}, "sim": saved["sim"]}
     with pytest.raises(ValueError, match=r"WbcTask lacks \['clip_time'\]"):
         task.load_state_dict(partial)
+    # Refused in its second part (the sim's), or in a field after others that fit: nothing loaded.
+    task.step(random_actions(task, rng))
+    now = task.state_dict()
+    bad_sim = {"task": saved["task"], "sim": {k: v for k, v in saved["sim"].items() if k != "rng"}}
+    bad_field = {"task": {**saved["task"], "clip_time": np.zeros(4)}, "sim": saved["sim"]}
+    bad_rng = {"task": {**saved["task"], "rng": {"bit_generator": "MT19937"}}, "sim": saved["sim"]}
+    for bad, message in ((bad_sim, r"BatchSim lacks \['rng'\]"), (bad_field, "'clip_time' does not fit"),
+                         (bad_rng, "'rng' is not a PCG64 state"), ({"task": saved["task"]}, "holds 'task' and 'sim'")):
+        with pytest.raises(ValueError, match=message):
+            task.load_state_dict(bad)
+        assert_snapshots_equal(task.state_dict(), now)
+
+
+def assert_snapshots_equal(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        if isinstance(a[key], dict):
+            assert_snapshots_equal(a[key], b[key])
+        elif isinstance(a[key], np.ndarray):
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+        else:
+            assert a[key] == b[key], key
 
 
 def test_a_new_episode_is_not_flagged_diverged(tasks, tmp_path, monkeypatch):

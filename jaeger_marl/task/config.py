@@ -93,9 +93,11 @@ class TaskConfig:
         for name in POSITIVE:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("standing_probability", "stance_fraction"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0.0 <= self.standing_probability <= 1.0:
+            raise ValueError(f"standing_probability must be in [0, 1], got {self.standing_probability}")
+        if not 0.0 <= self.stance_fraction < 1.0:  # a swing phase of 1 - stance_fraction of the period
+            raise ValueError(f"stance_fraction must be in [0, 1): each foot needs a swing phase, "
+                             f"got {self.stance_fraction}")
         bad = {k: v for k, v in self.reward_weights.items()
                if not isinstance(v, numbers.Real) or not math.isfinite(v)}
         if bad:
