@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.util
 import json
 import shlex
 import sys
 from pathlib import Path
+from typing import Callable
 
 from jaeger_marl import MissingExtra
 from jaeger_marl.cli_args import output_file, positive_float, positive_int
@@ -20,12 +22,17 @@ from .config import available_presets, available_recipes
 TRAIN_MODULES = ("torch", "torchrl", "tensordict", "matplotlib", "imageio")
 
 
-def _require_train_extra(command: str) -> None:
-    """One line naming the extra, instead of an ImportError from deep inside the command."""
-    missing = [name for name in TRAIN_MODULES if importlib.util.find_spec(name) is None]
-    if missing:
-        raise MissingExtra(f"jaeger-marl {command} needs the [train] extra (missing {', '.join(missing)}): "
-                           f"pip install 'jaeger-marl[train]'")
+def _needs_train_extra(command: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """A learning command that first checks for the extra: one line naming it, instead of an
+    ImportError from deep inside the command."""
+    @functools.wraps(command)
+    def checked(args: argparse.Namespace) -> int:
+        missing = [name for name in TRAIN_MODULES if importlib.util.find_spec(name) is None]
+        if missing:
+            raise MissingExtra(f"jaeger-marl {args.command} needs the [train] extra (missing "
+                               f"{', '.join(missing)}): pip install 'jaeger-marl[train]'")
+        return command(args)
+    return checked
 
 
 def load_actor_critic(checkpoint_path: str | Path):
@@ -148,8 +155,8 @@ def _train_rsl_rl(cfg, run_dir: Path | None, resume: bool):
 TRAIN_DEFAULTS = {"robot": "h1", "mode": "root", "preset": "quick", "recipe": "jaeger"}
 
 
+@_needs_train_extra
 def _train(args: argparse.Namespace) -> int:
-    _require_train_extra(args.command)
     from jaeger_marl.atomic import atomic_write
 
     from .config import load_config, read_config
@@ -188,8 +195,8 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+@_needs_train_extra
 def _distill(args: argparse.Namespace) -> int:
-    _require_train_extra(args.command)
     from jaeger_marl.atomic import atomic_write
 
     from .distill import DistillRun
@@ -216,8 +223,8 @@ def _distill(args: argparse.Namespace) -> int:
     return 0
 
 
+@_needs_train_extra
 def _eval(args: argparse.Namespace) -> int:
-    _require_train_extra(args.command)
     from .evaluate import markdown_table
 
     cfg, actor = _policy_in_mode(args)
@@ -232,8 +239,8 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+@_needs_train_extra
 def _export(args: argparse.Namespace) -> int:
-    _require_train_extra(args.command)
     from jaeger_marl.robots import get_robot
 
     from .export import CHECK_STEPS, export_onnx, require_exporter
@@ -261,8 +268,8 @@ def _export(args: argparse.Namespace) -> int:
 FFMPEG_SUFFIXES = (".mp4", ".mkv", ".mov", ".avi", ".webm", ".mpeg", ".mpg", ".wmv")  # imageio's ffmpeg formats
 
 
+@_needs_train_extra
 def _play(args: argparse.Namespace) -> int:
-    _require_train_extra(args.command)
     import imageio.v2 as imageio
     import torch
     from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
