@@ -47,11 +47,20 @@ def non_negative_int(value: str) -> int:
     return _whole_number(value, 0)
 
 
-def positive_float(value: str) -> float:
+def _finite_number(value: str, above: float, inclusive: bool) -> float:
     try:
         number = float(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {value!r}") from None
-    if not 0.0 < number < float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {value}")
+    if not ((number >= above if inclusive else number > above) and number < float("inf")):  # NaN fails
+        raise argparse.ArgumentTypeError(f"expected a finite number {'>=' if inclusive else '>'} {above:g}, "
+                                         f"got {value}")
     return number
+
+
+def positive_float(value: str) -> float:
+    return _finite_number(value, 0.0, inclusive=False)
+
+
+def non_negative_float(value: str) -> float:
+    return _finite_number(value, 0.0, inclusive=True)

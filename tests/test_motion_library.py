@@ -50,6 +50,35 @@ def test_yaw_rate_is_the_turn_about_the_roots_own_z_axis(h1_library):
 
 
 # ------------------------------------------------------------------------------ save and load
+def test_sample_interpolates_within_each_clip_and_root_motion_is_derived_by_hand():
+    """Two clips of a joint ramp and a root walking and turning at known rates: the lookup blends
+    the two frames around a time, clamps at the clip's end without reaching the next clip, and
+    the heading-frame velocity, yaw rate, roll and pitch are the motion's own."""
+    from jaeger_marl.task.motion_library import Clip
+
+    robot = get_robot("h1")
+    d, fps, yaw_rate, speed = robot.num_dof, 50.0, 0.4, 0.8  # rad/s, m/s forward along the heading
+    t = np.arange(11) / fps
+    yaw = yaw_rate * t
+    dof = np.tile(robot.default_pose, (11, 1))
+    dof[:, 0] += 0.01 * np.arange(11)  # one joint ramps 0.01 rad per frame
+    radius = speed / yaw_rate  # a circle walked facing along it: velocity = speed along the heading
+    root = np.column_stack([radius * np.sin(yaw), radius * (1 - np.cos(yaw)), np.full(11, 0.98)])
+    quat = np.column_stack([np.cos(yaw / 2), np.zeros(11), np.zeros(11), np.sin(yaw / 2)])
+    lib = MotionLibrary("h1", robot.joint_names, [Clip("a", fps, dof, root, quat),
+                                                  Clip("b", fps, dof + 1.0, root, quat)])
+    got = lib.sample(lib.dof_pos, np.array([0, 0, 0, 1]), np.array([0.031, -1.0, 5.0, 0.05]))
+    np.testing.assert_allclose(got[:, 0] - robot.default_pose[0],
+                               [0.0155, 0.0, 0.10, 1.025], atol=1e-12)  # frame 1.55; 0; the last; b's 2.5
+    i0, i1, w = lib.frame_index(np.array([0, 1]), np.array([0.2, 0.2]))  # both clips' last frame
+    assert (i0.tolist(), i1.tolist(), w.tolist()) == ([10, 21], [10, 21], [0.0, 0.0])
+    inner = slice(1, 10)  # np.gradient's one-sided ends aside
+    np.testing.assert_allclose(lib.yaw_rate[inner], yaw_rate, rtol=1e-3)
+    np.testing.assert_allclose(lib.lin_vel_heading[inner, 0], speed, rtol=1e-3)
+    np.testing.assert_allclose(lib.lin_vel_heading[inner, 1], 0.0, atol=1e-12)  # a symmetric chord
+    np.testing.assert_allclose(np.r_[lib.roll, lib.pitch], 0.0, atol=1e-12)
+
+
 def test_save_load_round_trip(tmp_path, h1_library):
     path = tmp_path / "sub" / "lib.npz"  # the folder is created
     h1_library.save(path)
@@ -186,6 +215,19 @@ def test_non_unit_quaternions_named(tmp_path, h1_library):
     assert "lib.npz" in str(info.value)
 
 
+@pytest.mark.parametrize("lengths,match", [
+    (lambda a: np.r_[a[:-2], a[-2] + a[-1] + 2, -2], r"clip_lengths\[\d+\] is -2; a clip needs at least 2"),
+    (lambda a: np.r_[a[:-1], np.inf], "clip_lengths must be whole numbers"),
+])
+def test_clip_lengths_that_cannot_be_clips_are_named(tmp_path, h1_library, lengths, match):
+    """The rows still add up, so only the lengths themselves can tell (they blamed a clip's frames
+    or the shape of dof_pos)."""
+    fields = raw_fields(h1_library)
+    fields["clip_lengths"] = lengths(fields["clip_lengths"].astype(float))
+    with pytest.raises(ValueError, match=f"lib.npz: {match}"):
+        MotionLibrary.load(write(tmp_path / "lib.npz", **fields))
+
+
 def test_clip_names_and_lengths_must_agree(tmp_path, h1_library):
     fields = raw_fields(h1_library)
     fields["clip_names"] = fields["clip_names"][:-1]
@@ -252,6 +294,9 @@ def test_split_is_disjoint_complete_and_seeded():
     assert any(lib.split(0.3, seed=s)[1].names != held.names for s in range(5, 10))
     tiny_train, tiny_held = lib.split(0.0)
     assert len(tiny_held) == 1 and len(tiny_train) == 9  # always holds out one, keeps one
+    for bad in (float("nan"), 1.5):
+        with pytest.raises(ValueError, match=r"holdout_fraction must be in \[0, 1\]"):
+            lib.split(bad)
 
 
 def test_split_keeps_the_pieces_of_one_capture_on_one_side():

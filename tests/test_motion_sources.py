@@ -108,6 +108,10 @@ def test_joint_npz_errors_name_file_and_field(tmp_path):
     np.savez(complex_, positions=np.zeros((3, 1, 3)) + 0j, fps=50.0, joint_names=np.array(["Pelvis"]))
     with pytest.raises(ValueError, match=r"complex\.npz: field 'positions' must be real numbers"):
         load_motion(complex_)
+    complex_rate = tmp_path / "complex_rate.npz"  # its real part would have been read as the rate
+    np.savez(complex_rate, positions=np.zeros((3, 1, 3)), fps=30.0 + 7j, joint_names=np.array(["Pelvis"]))
+    with pytest.raises(ValueError, match=r"complex_rate\.npz: field 'fps' must be one real number"):
+        load_motion(complex_rate)
     with pytest.raises(ValueError, match="unsupported"):
         load_motion(garbage.rename(tmp_path / "clip.csv"))
 
@@ -203,6 +207,40 @@ def test_bvh_errors_name_the_file(tmp_path):
         load_bvh(binary)
 
 
+def _bvh(hip_offset: str, hip_channels: str, frame: str) -> str:
+    """A hips + left-leg file of two equal frames: the hips' 6 channels, the hip's, the knee's."""
+    return (BVH.replace("OFFSET 10 0 0\n    CHANNELS 3 Zrotation Xrotation Yrotation",
+                        f"OFFSET {hip_offset}\n    CHANNELS {hip_channels}")
+            .split("MOTION")[0] + f"MOTION\nFrames: 2\nFrame Time: 0.02\n{frame}\n{frame}\n")
+
+
+def test_bvh_rotation_order_and_position_channels_below_the_root(tmp_path):
+    # Hip rotations Z 90 then X 90, intrinsic: Rz Rx (0, -40, 0) = (0, 0, -40) in BVH axes, so the
+    # knee is at (10, 90, -40) cm, ours (z, x, y) = (-0.4, 0.1, 0.9) m. Extrinsic (Rx Rz) would put
+    # it at (50, 90, 0) cm.
+    path = tmp_path / "order.bvh"
+    path.write_text(_bvh("10 0 0", "3 Zrotation Xrotation Yrotation", "0 90 0 0 0 0 90 90 0 0 0 0"))
+    np.testing.assert_allclose(load_bvh(path).positions[0, 2], [-0.4, 0.1, 0.9], atol=1e-9)
+    # A position channel on a joint gives that axis only: the hip's x (10) and z (0) stay the OFFSET's.
+    path = tmp_path / "partial.bvh"
+    path.write_text(_bvh("10 -5 0", "4 Yposition Zrotation Xrotation Yrotation", "0 90 0 0 0 0 -7 0 0 0 0 0 0"))
+    np.testing.assert_allclose(load_bvh(path).positions[0, 1], [0, 0.1, 0.83], atol=1e-9)
+
+
+def test_bvh_end_site_channels_and_doubly_mapped_joints_are_refused(tmp_path):
+    end_channels = tmp_path / "end.bvh"
+    end_channels.write_text(BVH.replace("OFFSET 0 -40 0\n      }", "OFFSET 0 -40 0\n        CHANNELS 1 Xrotation\n      }"))
+    with pytest.raises(ValueError, match=r"end\.bvh: an End Site has CHANNELS"):
+        load_bvh(end_channels)
+    toes = tmp_path / "toes.bvh"  # LeftToeBase and LeftToe would both be L_Foot
+    toes.write_text(BVH.replace("JOINT LeftUpLeg", "JOINT LeftToeBase\n  {\n    OFFSET 0 0 5\n    JOINT LeftToe\n"
+                                "    {\n      OFFSET 0 0 2\n      End Site\n      {\n        OFFSET 0 0 1\n"
+                                "      }\n    }\n  }\n  JOINT LeftUpLeg"))
+    with pytest.raises(ValueError, match=r"toes\.bvh: joints \['LeftToeBase', 'LeftToe'\] would all map to L_Foot"):
+        load_bvh(toes)
+    assert load_bvh(toes, {"Hips": "Pelvis", "LeftToe": "L_Foot"}).joint_names == ("Pelvis", "L_Foot")
+
+
 def test_saved_joint_npz_lands_at_exactly_the_path_given(tmp_path, walk):
     path = tmp_path / "cache" / "walk.joints"  # no .npz suffix: numpy alone would add one
     save_joint_npz(walk, path)
@@ -253,6 +291,12 @@ def test_amass_bad_fields(tmp_path):
     np.savez(path2, poses=np.zeros((5, 156)), trans=np.zeros((5, 3)), betas=np.zeros(16))
     with pytest.raises(ValueError, match="mocap_framerate"):
         load_amass(path2, tmp_path)
+    for name, rate in (("text_rate", np.array("fast")), ("two_rates", np.array([120.0, 60.0])),
+                       ("zero_rate", np.array(0.0))):
+        path = tmp_path / f"{name}.npz"
+        np.savez(path, poses=np.zeros((5, 156)), trans=np.zeros((5, 3)), betas=np.zeros(16), mocap_framerate=rate)
+        with pytest.raises(ValueError, match=rf"{name}\.npz: field 'mocap_framerate' .*one finite number > 0"):
+            load_amass(path, tmp_path)
 
 
 # ------------------------------------------------------------------------------------ OMOMO
@@ -516,8 +560,21 @@ def test_resample_to_50hz_keeps_the_path():
     np.testing.assert_allclose(m.positions[:, 0, 0], np.arange(51) / 50.0, atol=1e-12)
     same = HumanMotion("x", 50.0, pos, ("Pelvis",))
     assert resample(same) is same
-    fast = resample(HumanMotion("line", 120.0, np.repeat(pos, 4, axis=0)[:121], ("Pelvis",)))
-    assert fast.num_frames == 51  # 1 s at 120 fps -> 51 frames (low-passed first)
+    # Down-sampling 120 -> 50 fps low-passes first (a Gaussian of 1.2 source frames, 10 ms): a
+    # straight path stays on itself away from the ends (the kernel is symmetric), and a 40 Hz
+    # wobble, above the new Nyquist rate, is damped to about exp(-(2 pi 40 Hz 10 ms)^2 / 2) = 4 %
+    # instead of aliasing into the clip.
+    t120 = np.arange(121) / 120.0
+    line = np.zeros((121, 1, 3))
+    line[:, 0, 0] = t120
+    line[:, 0, 1] = 0.01 * np.sin(2 * np.pi * 40.0 * t120)
+    fast = resample(HumanMotion("line", 120.0, line, ("Pelvis",)))
+    assert fast.num_frames == 51  # 1 s at 120 fps -> 51 frames
+    inner = slice(3, -3)  # the 4-tap kernel reaches past the edges within 2 frames at 50 fps
+    np.testing.assert_allclose(fast.positions[inner, 0, 0], (np.arange(51) / 50.0)[inner], atol=1e-12)
+    assert np.abs(fast.positions[inner, 0, 1]).max() < 0.1 * 0.01
+    aliased = line[np.round(np.arange(51) * 2.4).astype(int), 0, 1]  # what dropping frames keeps
+    assert np.abs(aliased[inner]).max() > 0.5 * 0.01
 
 
 def test_filters_cut_glitches_and_infeasible_frames(walk):
@@ -535,8 +592,42 @@ def test_filters_cut_glitches_and_infeasible_frames(walk):
     pieces = clean_human_motion(motion, HumanCriteria(min_segment=0.5))
     spans = [p.num_frames for p in pieces]
     assert [p.name for p in pieces] == [f"glitchy#{k}" for k in range(len(pieces))]
-    assert sum(spans) < motion.num_frames and min(spans) >= 25
+    # what is left between the dropped frames 60-70, 100 and 150-151, each piece >= 0.5 s
+    assert spans == [60, 29, 49, 48]
+    np.testing.assert_array_equal(pieces[1].positions, pos[71:100])
     assert clean_human_motion(walk) == [walk]  # a clean clip stays whole
+
+
+def test_torso_tilt_and_airborne_frames_are_flagged_and_only_those(walk):
+    pos = walk.positions.copy()
+    pelvis = walk.index("Pelvis")
+    upper = [walk.index(n) for n in walk.joint_names if n not in
+             ("Pelvis", "L_Hip", "R_Hip", "L_Knee", "R_Knee", "L_Ankle", "R_Ankle", "L_Foot", "R_Foot")]
+    # frames 40-49: the upper body folded forward 80 deg about the pelvis (beyond the 1.2 rad limit)
+    c, s_ = np.cos(np.radians(80)), np.sin(np.radians(80))
+    rel = pos[40:50, upper] - pos[40:50, pelvis, None]
+    pos[40:50, upper] = pos[40:50, pelvis, None] + np.stack(
+        [c * rel[..., 0] + s_ * rel[..., 2], rel[..., 1], -s_ * rel[..., 0] + c * rel[..., 2]], axis=-1)
+    pos[120:130, :, 2] += 0.5  # frames 120-129: the whole body half a metre up (a climb)
+    fails = human_frame_mask(HumanMotion("odd", walk.fps, pos, walk.joint_names))
+    assert np.flatnonzero(fails["torso_tilt"]).tolist() == list(range(40, 50))
+    assert np.flatnonzero(fails["airborne"]).tolist() == list(range(120, 130))
+
+
+def test_robot_side_criteria_flag_ik_jumps_and_misses():
+    from jaeger_marl.motion.filters import RobotCriteria, keep_segments, robot_frame_mask
+
+    limit = np.full(3, 10.0)  # rad/s
+    dof = np.zeros((150, 3))
+    dof[80:, 1] = 0.3  # a 0.3 rad step in one frame: 15 rad/s at 50 fps
+    error = np.full(150, 0.05)
+    error[20:25] = 0.2  # the IK missed these frames by 20 cm
+    fails = robot_frame_mask(dof, 50.0, limit, error, RobotCriteria())
+    assert np.flatnonzero(fails["ik_discontinuous"]).tolist() == [80]
+    assert np.flatnonzero(fails["ik_error"]).tolist() == list(range(20, 25))
+    assert keep_segments(fails, 50.0, 0.5) == [(25, 80), (81, 150)]  # frames 0-19 are under 0.5 s
+    looser = robot_frame_mask(dof, 50.0, 2 * limit, error, RobotCriteria(max_keypoint_error=0.25))
+    assert not any(mask.any() for mask in looser.values())
 
 
 def test_procedural_segment_lengths_must_be_positive():

@@ -90,6 +90,9 @@ def test_retarget_errors_exit_2_without_writing(tmp_path, capsys):
     assert main(["retarget", "--procedural", "1", "--method", "direct", "--smoothness", "5",
                  "--out", str(out)]) == 2
     assert "--smoothness applies to --method ik, not direct" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # argparse's exit: NaN would have come back as all-NaN poses
+        main(["retarget", "--procedural", "1", "--smoothness", "nan", "--out", str(out)])
+    assert "expected a finite number >= 0, got nan" in capsys.readouterr().err
     for option, value in (("--ik-iterations", "50"), ("--threads", "2")):
         assert main(["retarget", "--procedural", "1", "--method", "mlp", option, value,
                      "--out", str(out)]) == 2

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from jaeger_marl.motion.direct_copy import DirectCopy
-from jaeger_marl.motion.grounding import FootGeometry
+from jaeger_marl.motion.grounding import CONTACT_TOLERANCE, FootGeometry, ground_contact_fix, human_foot_clearance
+from jaeger_marl.motion.human import HumanMotion
 from jaeger_marl.motion.ik import IKConfig, KeypointModel, solve_ik
 from jaeger_marl.motion.keypoints import robot_keypoints
 from jaeger_marl.motion.poses import MjPoser
@@ -62,7 +63,11 @@ def test_ik_keeps_joints_within_limits():
     got = solve_ik(KeypointModel(robot, kps), targets, kps, FAST)
     lo, hi = robot.joint_range.T
     assert (got.dof_pos >= lo - 1e-6).all() and (got.dof_pos <= hi + 1e-6).all()
-    assert np.isclose(got.dof_pos, lo, atol=1e-4).any() or np.isclose(got.dof_pos, hi, atol=1e-4).any()
+    at_limit = np.isclose(got.dof_pos, lo, atol=1e-4) | np.isclose(got.dof_pos, hi, atol=1e-4)
+    assert at_limit.any(axis=1).all()  # every frame's solution is held by a limit somewhere
+    # knees pulled 0.6 m forward: the ankles pitch up onto their upper limit in most frames
+    ankles = [robot.joint_names.index(f"{side}_ankle") for side in ("left", "right")]
+    assert (np.isclose(got.dof_pos[:, ankles], hi[ankles], atol=1e-4).sum(axis=0) >= 4).all()
 
 
 def test_smoothness_term_reduces_frame_to_frame_jitter():
@@ -78,6 +83,13 @@ def test_smoothness_term_reduces_frame_to_frame_jitter():
     assert d2(smooth) < 0.5 * d2(rough)
     with pytest.raises(ValueError, match="iterations >= 1"):
         IKConfig(iterations=0)
+    # NaN would pass a "< 0" test and come back as all-NaN poses
+    for bad, match in (({"smoothness": float("nan")}, "weights must be finite and >= 0"),
+                       ({"posture": float("inf")}, "weights must be finite and >= 0"),
+                       ({"learning_rate": float("inf")}, "finite learning_rate > 0"),
+                       ({"final_lr_fraction": 0.0}, r"final_lr_fraction in \(0, 1\]")):
+        with pytest.raises(ValueError, match=match):
+            IKConfig(**bad)
 
 
 @pytest.fixture(scope="module")
@@ -91,9 +103,8 @@ def test_pipeline_puts_feet_on_the_ground(squat_walk):
     (clip,) = retargeter.retarget(squat_walk)
     c = clip.clip
     assert c.fps == 50.0 and c.dof_pos.shape == (150, robot.num_dof)
-    lowest = FootGeometry(robot).lowest(c.root_pos, c.root_quat, c.dof_pos)
     # the procedural human always has a foot planted: no floating, no penetration, every frame
-    np.testing.assert_allclose(lowest, 0.0, atol=1e-6)
+    np.testing.assert_allclose(_floor_clearance(robot, c.root_pos, c.root_quat, c.dof_pos), 0.0, atol=1e-6)
     lo, hi = robot.joint_range.T
     assert ((c.dof_pos >= lo - 1e-6) & (c.dof_pos <= hi + 1e-6)).all()
     assert clip.keypoint_error.mean() < 0.08
@@ -101,6 +112,42 @@ def test_pipeline_puts_feet_on_the_ground(squat_walk):
     library = build_library(robot, [clip, clip])
     assert library.names == (c.name, c.name + "~1")
     assert np.isfinite(library.yaw_rate).all()
+
+
+def _floor_clearance(robot, root_pos, root_quat, dof_pos):
+    """(T,) MuJoCo's own signed distance from the feet's collision geoms to the scene's floor:
+    a measure of the ground fix that shares nothing with FootGeometry's formulas."""
+    import mujoco
+
+    from jaeger_marl.sim.scene import GROUND, build_scene
+
+    model = build_scene(robot, "flat")
+    data = mujoco.MjData(model)
+    feet = [g for g in range(model.ngeom) if model.body(model.geom_bodyid[g]).name in robot.feet]
+    floor = model.geom(GROUND).id
+    out = np.empty(len(dof_pos))
+    for t in range(len(dof_pos)):
+        data.qpos[:3], data.qpos[3:7], data.qpos[7:] = root_pos[t], root_quat[t], dof_pos[t]
+        mujoco.mj_kinematics(model, data)
+        out[t] = min(mujoco.mj_geomDistance(model, data, g, floor, 2.0, None) for g in feet)
+    return out
+
+
+def test_ground_fix_as_mujocos_collision_measures_it_and_a_jump_lifts_smoothly():
+    robot = get_robot("h1")
+    q, root_pos, root_rot = _known_poses(robot, 8, seed=11)
+    quat = matrix_to_quat(root_rot)
+    # a jump: both human feet leave the floor for frames 3-5, by 2, 6 and 10 cm (above the 3 cm
+    # tolerance only in the last two); the clearance is the lift above the tolerance, scaled
+    foot_z = np.array([0.0, 0.0, 0.0, 0.02, 0.06, 0.10, 0.0, 0.0])
+    pos = np.zeros((8, 2, 3))
+    pos[:, :, 2] = 0.08 + foot_z[:, None]
+    human = HumanMotion("jump", 50.0, pos, ("L_Ankle", "R_Ankle"))
+    clearance = human_foot_clearance(human, scale=0.9)
+    np.testing.assert_allclose(clearance, 0.9 * np.maximum(foot_z - CONTACT_TOLERANCE, 0.0), atol=1e-12)
+    fixed = ground_contact_fix(FootGeometry(robot), root_pos, quat, q, clearance)
+    np.testing.assert_allclose(_floor_clearance(robot, fixed, quat, q), clearance, atol=1e-6)
+    np.testing.assert_array_equal(fixed[:, :2], root_pos[:, :2])  # a vertical shift only
 
 
 def test_direct_copy_is_identity_at_rest_and_worse_than_ik(squat_walk):
@@ -118,14 +165,14 @@ def test_direct_copy_is_identity_at_rest_and_worse_than_ik(squat_walk):
 
 
 def test_pipeline_reports_missing_joints(squat_walk):
-    from jaeger_marl.motion.human import HumanMotion
-
     robot = get_robot("h1")
     keep = [n for n in squat_walk.joint_names if n != "Head"]
     motion = HumanMotion("headless", 50.0, squat_walk.positions[:, [squat_walk.index(n) for n in keep]],
                          tuple(keep), source="headless.npz")
     with pytest.raises(ValueError, match=r"headless\.npz.*Head"):
         Retargeter(robot, DirectCopy(robot)).retarget(motion)
+    with pytest.raises(ValueError, match="this Retargeter has no method"):  # stage 1 only
+        Retargeter(robot, None).retarget(squat_walk)
 
 
 def test_library_derives_root_velocities():

@@ -114,6 +114,18 @@ def test_streaming_equals_batched(tiny, motion):
     np.testing.assert_allclose(stream(joints[0] * 0.0), expected[0], atol=1e-4)
 
 
+def test_streaming_refuses_non_finite_joints_and_other_shapes(tiny, motion):
+    """np.clip keeps NaN: a dropout sent as NaN would reach the robot as its joint targets."""
+    mlp, fit = tiny
+    stream = StreamingRetargeter(mlp, fit)
+    joints = motion.positions[0, [motion.index(n) for n in stream.joint_names]].copy()
+    joints[stream.joint_names.index("L_Knee"), 2] = np.nan
+    with pytest.raises(ValueError, match=r"joints: not finite \(\['L_Knee'\]\)"):
+        stream(joints)
+    with pytest.raises(ValueError, match=rf"joints: expected shape \({len(stream.joint_names)}, 3\)"):
+        stream(joints[:-1])
+
+
 def test_streaming_rejects_a_fit_with_other_keypoints(tiny, motion):
     mlp, _ = tiny
     robot = get_robot("h1")

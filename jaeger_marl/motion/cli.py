@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..cli_args import non_negative_int, output_file, positive_float, positive_int
+from ..cli_args import non_negative_float, non_negative_int, output_file, positive_float, positive_int
 
 IK_ITERATIONS = 300  # the CLI's IK teacher (the shipped weights' pairs); IKConfig's own default is 400
 
@@ -213,7 +213,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("--method", default="ik", choices=("ik", "mlp", "direct"),
                    help="IK teacher, MLP retargeter, or HumanPlus-style direct angle copy")
     p.add_argument("--weights", metavar="NPZ", help="MLP weights (default: the shipped ones)")
-    p.add_argument("--smoothness", type=float, help="IK temporal smoothness weight (0 = every frame on its "
+    p.add_argument("--smoothness", type=non_negative_float, help="IK temporal smoothness weight (0 = every frame on its "
                    "own; default: the teacher's TEACHER_SMOOTHNESS)")
     p.add_argument("--out", required=True, type=output_file("library.npz"),
                    help="motion library to write (the env's motion_library=)")
@@ -227,14 +227,14 @@ def add_commands(subparsers) -> None:
     t.add_argument("--lr", type=positive_float, default=2e-3)
     t.add_argument("--hidden", type=positive_int, default=128)
     t.add_argument("--activation", default="silu", choices=("silu", "relu"))
-    t.add_argument("--keypoint-weight", type=float, default=50.0,
+    t.add_argument("--keypoint-weight", type=non_negative_float, default=50.0,
                    help="weight of the mean keypoint distance (m; joint angles clamped to their "
                         "limits) against the normalised regression to the teacher")
-    t.add_argument("--input-noise", type=float, default=0.005,
+    t.add_argument("--input-noise", type=non_negative_float, default=0.005,
                    help="m of Gaussian noise on the input keypoints during training")
     t.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=True,
                    help="also train on the pairs' left-right mirror images (exact for H1 / H1-2)")
-    t.add_argument("--unlabelled-procedural", type=int, default=0, metavar="N",
+    t.add_argument("--unlabelled-procedural", type=non_negative_int, default=0, metavar="N",
                    help="N more procedural clips, with the wide arm ranges, trained on without IK "
                         "labels through the keypoint term only (no teacher cost); their seeds follow "
                         "the labelled clips'")

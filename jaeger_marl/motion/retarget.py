@@ -101,6 +101,9 @@ class Retargeter:
                 yield targets, keypoints
 
     def retarget(self, motion: HumanMotion) -> list[RetargetedClip]:
+        if self.method is None:
+            raise ValueError("this Retargeter has no method (built with None: stage 1 only, "
+                             "targets()); give it IKMethod, MLPRetargeter or DirectCopy to retarget")
         out = []
         for piece, targets, keypoints, fit in self._stage1(motion):
             poses = self.method.poses(targets, keypoints)

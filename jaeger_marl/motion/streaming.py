@@ -67,6 +67,11 @@ class StreamingRetargeter:
             raise ValueError(f"joints: expected shape ({self._rel.shape[1]}, 3), the fit's joints "
                              f"{list(self.joint_names)} in that order; got {np.shape(joints)}")
         np.matmul(self._rel, joints, out=kp)
+        if not np.isfinite(kp).all():  # np.clip keeps NaN: it would reach the robot as a target
+            bad = np.flatnonzero(~np.isfinite(joints).all(axis=1))
+            names = [self.joint_names[j] for j in bad] if bad.size else "too large to combine"
+            raise ValueError(f"joints: not finite ({names}); a tracking dropout must be handled "
+                             "before retargeting, e.g. by holding the last good frame")
         left, right = kp[self._left].tolist(), kp[self._right].tolist()
         dx, dy = left[0] - right[0], left[1] - right[1]
         norm = (dx * dx + dy * dy) ** 0.5

@@ -170,8 +170,12 @@ class MotionLibrary:
             if fields[key].dtype.kind not in "iuf":  # not complex, text or objects
                 raise ValueError(f"{path}: {key} must hold real numbers, got dtype {fields[key].dtype}")
         lengths = fields["clip_lengths"].reshape(-1)
-        if not np.array_equal(lengths, np.round(lengths)):
+        if not (np.isfinite(lengths).all() and np.array_equal(lengths, np.round(lengths))):
             raise ValueError(f"{path}: clip_lengths must be whole numbers of frames, got {lengths}")
+        if lengths.size and lengths.min() < 2:
+            short = int(np.argmin(lengths))
+            raise ValueError(f"{path}: clip_lengths[{short}] is {lengths[short]:g}; a clip needs at least "
+                             "2 frames")
         lengths = lengths.astype(np.int64)
         fps = fields["fps"].astype(np.float64).reshape(-1)
         if fps.size not in (1, lengths.size):
@@ -216,6 +220,8 @@ class MotionLibrary:
         """(train, evaluation) libraries with a seeded, disjoint split of the source motions: the
         pieces curation cut from one capture (``name#0``, ``name#1``, ...) stay on one side, so no
         capture is both trained on and evaluated on."""
+        if not 0.0 <= holdout_fraction <= 1.0:  # NaN fails too; at least one motion lands on each side
+            raise ValueError(f"holdout_fraction must be in [0, 1], got {holdout_fraction}")
         sources = [source_motion(name) for name in self.names]
         motions = list(dict.fromkeys(sources))
         if len(motions) < 2:

@@ -55,8 +55,12 @@ def load_amass(path: str | Path, model_dir: str | Path, gender: str | None = Non
         poses = _field(data, path, "poses").astype(np.float64)
         trans = _field(data, path, "trans").astype(np.float64)
         betas = _field(data, path, "betas").astype(np.float64).reshape(-1)
-        fps = float(_field(data, path, "mocap_framerate", "mocap_frame_rate"))
+        rate = np.asarray(_field(data, path, "mocap_framerate", "mocap_frame_rate"))
         file_gender = data.name("gender") if "gender" in data.files else "neutral"  # str or bytes
+    if rate.size != 1 or rate.dtype.kind not in "iuf" or not 0 < float(rate.reshape(-1)[0]) < np.inf:
+        raise ValueError(f"{path}: field 'mocap_framerate' (or 'mocap_frame_rate') must be one finite "
+                         f"number > 0 (frames per second), got {rate.reshape(-1)[:4].tolist()} ({rate.dtype})")
+    fps = float(rate.reshape(-1)[0])
     model_type = next((k for k, w in _POSE_WIDTH.items() if poses.ndim == 2 and poses.shape[1] == w), None)
     if model_type is None:
         raise ValueError(f"{path}: field 'poses' has shape {poses.shape}, expected (T, 156) SMPL-H "

@@ -2,9 +2,9 @@
 
 The reader follows the BVH layout (HIERARCHY of ROOT/JOINT/End Site with OFFSET and CHANNELS,
 then MOTION with Frames, Frame Time and one line of channel values per frame). Rotation channels
-are Euler angles in degrees applied in the order they are listed (intrinsic). A joint with
-position channels takes its translation from them; the others use their OFFSET. End Sites carry
-no data and are skipped. Units and the up axis differ between datasets, hence ``scale`` and
+are Euler angles in degrees applied in the order they are listed (intrinsic). A position channel
+gives its axis of the joint's translation; the axes without one keep the OFFSET's (the root's
+OFFSET is usually 0). End Sites carry no data and are skipped. Units and the up axis differ between datasets, hence ``scale`` and
 ``up_axis`` (LAFAN1: centimetres, y-up; CMU from cgspeed: 0.056444 m per unit, y-up).
 """
 
@@ -98,6 +98,8 @@ def _parse_hierarchy(tok: _Tokens) -> list[_Joint]:
                 raise ValueError(f"{tok.path}: CHANNELS must be a whole number of channels, got {n}")
             n = int(n)
             chans = [tok.next("channel name") for _ in range(n)]
+            if stack[-1] < 0:
+                raise ValueError(f"{tok.path}: an End Site has CHANNELS (it carries no data)")
             joint = joints[stack[-1]]
             joint.channels, joint.first_column = chans, columns
             columns += n
@@ -162,16 +164,12 @@ def read_bvh(path: str | Path) -> tuple[list[str], np.ndarray, float]:
     for k, joint in enumerate(joints):
         local_rot = np.broadcast_to(np.eye(3), (frames, 3, 3)).copy()
         translation = np.broadcast_to(joint.offset, (frames, 3)).copy()
-        moved = False
         for c, name in enumerate(joint.channels):
             kind, axis = _channel_axis(name, path)
             column = data[:, joint.first_column + c]
             if kind == "rotation":
                 local_rot = local_rot @ axis_rotation(axis, np.deg2rad(column))
-            else:
-                if not moved:
-                    translation[:] = 0.0
-                    moved = True
+            else:  # the channel replaces its axis of the OFFSET; the other axes keep theirs
                 translation[:, "xyz".index(axis)] = column
         if joint.parent < 0:
             pos[:, k], rot[:, k] = translation, local_rot
@@ -213,4 +211,9 @@ def load_bvh(path: str | Path, mapping: Mapping[str, str] | None = None, *,
         pos = pos[..., [2, 0, 1]]
     if mapping is None:
         mapping = {k: v for k, v in DEFAULT_BVH_MAPPING.items() if k in names}
+        for canonical in set(mapping.values()):
+            both = [k for k, v in mapping.items() if v == canonical]
+            if len(both) > 1:  # e.g. LeftToeBase and LeftToe, both read as L_Foot
+                raise ValueError(f"{path}: joints {both} would all map to {canonical}; pass a mapping "
+                                 "that names one of them")
     return canonical_motion(path.stem, fps, pos, names, str(path), mapping)
