@@ -258,6 +258,7 @@ def state_block() -> str:
 # ---------------------------------------------------------------------------------- rewards
 # The expression of each term as rewards.py computes it (before weight × dt), and where the paper's
 # table was ambiguous, which form was chosen.
+DEFAULTS = TaskConfig()  # the constants the expressions quote
 EXPRESSIONS = {
     "upper_dof_pos": ("exp(−4 · mean_{j∈upper} |q_ref,j − q_j|)",
                       "paper: exp(−4 |q_ref − q|), reduction unstated; mean over the group "
@@ -273,7 +274,8 @@ EXPRESSIONS = {
     "angular_velocity": ("exp(−4 |ω_cmd,z − ω_z|), ω_z from the IMU gyro", ""),
     "roll_pitch": ("exp(−4 · mean(|φ_ref − φ|, |θ_ref − θ|))", "root mode: φ_ref = θ_ref = 0"),
     "torque_limits": ("#joints with |τ| > soft_limit · τ_max",
-                      "paper: indicator 1(τ ∉ [τ_min, τ_max]); counted per joint at soft_limit = 0.95"),
+                      "paper: indicator 1(τ ∉ [τ_min, τ_max]); counted per joint at soft_limit = "
+                      f"{DEFAULTS.soft_limit:g}"),
     "dof_pos_limits": ("#joints outside the central soft_limit fraction of the joint range",
                        "paper: indicator; legged_gym soft limits"),
     "dof_vel_limits": ("#joints with |q̇| > soft_limit · q̇_max",
@@ -284,11 +286,14 @@ EXPRESSIONS = {
     "action_smoothness": ("Σ_j (a_t − 2a_{t−1} + a_{t−2})²",
                           "paper ‖ȧ_t − ȧ_{t−1}‖², with ȧ as a difference"),
     "torque": ("Σ_j τ_j²", "paper ‖τ‖; legged_gym's squared form"),
-    "feet_air_time": ("Σ_{feet} (t_air − 0.25) · first_contact, × 1(‖v_cmd,xy‖ > 0.1)",
-                      "legged_gym's form (paper cites it); only in root mode"),
-    "feet_contact_force": ("Σ_{feet} max(‖F‖ / m g − 1.5, 0)²",
+    "feet_air_time": (f"Σ_{{feet}} (t_air − {DEFAULTS.air_time_target:g}) · first_contact, × 1(‖v_cmd,xy‖ > 0.1)",
+                      "legged_gym's form (paper cites it) with the paper's target; only in root mode. "
+                      "Its planar test differs from the gait clock's (every |command| < 0.1, yaw "
+                      "included, means standing): a turn on the spot gets swing targets but no "
+                      "air-time reward"),
+    "feet_contact_force": (f"Σ_{{feet}} max(‖F‖ / m g − {DEFAULTS.max_contact_force:g}, 0)²",
                            "paper ‖F_feet‖² would punish standing; legged_gym's threshold form, "
-                           "squared, in body weights (max_contact_force = 1.5)"),
+                           f"squared, in body weights (max_contact_force = {DEFAULTS.max_contact_force:g})"),
     "stumble": ("1(any foot ‖F_xy‖ > 5 |F_z|)", ""),
     "orientation": ("‖g_xy‖² of the projected gravity",
                     "paper row mixes foot forces and root z (ambiguous); legged_gym's orientation term"),

@@ -10,10 +10,11 @@ depend on the control rate. Where the paper's expression is ambiguous the legged
 - feet height: mean over feet of exp(-10 * |h_target - h|); h_target follows the gait clock in root
   mode (0 in stance, a 0.08 m sine arc in swing) and the reference motion's sole heights in pose mode.
 - limits: count of joints beyond ``soft_limit`` of their position / velocity / torque limit.
-- torque: sum tau^2; feet air time: legged_gym's sum((t_air - 0.25) * first_contact), only while a
-  planar command is given; contact force: the force above ``max_contact_force`` x weight, squared and
-  scaled to body weight; stumble: any foot with |F_xy| > 5 |F_z|; orientation: legged_gym's
-  ||g_xy||^2 of the projected gravity (the paper's row mixes foot forces and root z, ambiguous).
+- torque: sum tau^2; feet air time: legged_gym's sum((t_air - target) * first_contact) with the
+  paper's 0.25 s target (legged_gym's is 0.5 s), only while a planar command is given; contact
+  force: the force above ``max_contact_force`` x weight, squared and scaled to body weight;
+  stumble: any foot with |F_xy| > 5 |F_z|; orientation: legged_gym's ||g_xy||^2 of the projected
+  gravity (the paper's row mixes foot forces and root z, ambiguous).
 - action smoothness: ||a_t - 2 a_{t-1} + a_{t-2}||^2 over all joints.
 - alive / termination (not in the paper, off by default): 1 while up / 1 at a fall.
 
