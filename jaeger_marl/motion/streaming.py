@@ -9,6 +9,8 @@ all written into preallocated buffers (no allocation per call).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .mlp import MLPRetargeter
@@ -61,17 +63,18 @@ class StreamingRetargeter:
         tmp += 1.0
         h *= tmp
 
+    def _refuse(self, joints: np.ndarray) -> None:
+        bad = np.flatnonzero(~np.isfinite(joints).all(axis=1))
+        names = [self.joint_names[j] for j in bad] if bad.size else "too large to combine"
+        raise ValueError(f"joints: not finite ({names}); a tracking dropout must be handled before "
+                         "retargeting, e.g. by holding the last good frame")
+
     def __call__(self, joints: np.ndarray) -> np.ndarray:
         kp, rot = self._kp, self._heading
         if np.shape(joints) != (self._rel.shape[1], 3):
             raise ValueError(f"joints: expected shape ({self._rel.shape[1]}, 3), the fit's joints "
                              f"{list(self.joint_names)} in that order; got {np.shape(joints)}")
         np.matmul(self._rel, joints, out=kp)
-        if not np.isfinite(kp).all():  # np.clip keeps NaN: it would reach the robot as a target
-            bad = np.flatnonzero(~np.isfinite(joints).all(axis=1))
-            names = [self.joint_names[j] for j in bad] if bad.size else "too large to combine"
-            raise ValueError(f"joints: not finite ({names}); a tracking dropout must be handled "
-                             "before retargeting, e.g. by holding the last good frame")
         left, right = kp[self._left].tolist(), kp[self._right].tolist()
         dx, dy = left[0] - right[0], left[1] - right[1]
         norm = (dx * dx + dy * dy) ** 0.5
@@ -81,6 +84,8 @@ class StreamingRetargeter:
         rot[0, 0] = rot[1, 1] = c  # feat = kp @ Rz(-heading)^T: x' = c x + s y, y' = -s x + c y
         rot[1, 0], rot[0, 1] = s, -s
         np.matmul(kp, rot, out=self._feat)
+        if not math.isfinite(self._flat @ self._flat):  # one dot product: NaN or inf anywhere shows
+            self._refuse(joints)  # (np.clip below keeps NaN: it would reach the robot as a target)
         np.matmul(self._w0, self._flat, out=self._h0)
         self._h0 += self._b0
         self._activate(self._h0, self._tmp0)
