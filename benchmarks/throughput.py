@@ -184,6 +184,17 @@ class EnvStepSplit:
                 f"own work ({self.resets.seconds * per_step:.0f} µs of it resets)")
 
 
+def warmup_steps(sim: BatchSim) -> int:
+    """Steps of WARMUP_ROBOT_SECONDS of robot time: past the first falls, so the timed steps see
+    the steady fall-and-reset cycle at every N (not only the standing start at large N)."""
+    return int(WARMUP_ROBOT_SECONDS / sim.policy_dt)
+
+
+def fall_height(sim: BatchSim) -> float:
+    """The base height (m) below which the BatchSim and rollout rows restart a world."""
+    return FALL_FRACTION * sim.robot.base_height
+
+
 def resets_note(sim: BatchSim, count: dict[str, int]) -> str:
     """Falls per world and second of robot time, warm-up included: the physics regime measured."""
     robot_seconds = sim.num_worlds * sim.policy_dt * max(1, count["steps"])
@@ -201,9 +212,8 @@ def rollout_stepper(setup: Setup, steps_per_call: int, random_targets: bool = Fa
     with none of its work, so BatchSim / this isolates the env work.
     """
     sim, k = setup.sim, setup.limit_steps
-    if k % steps_per_call or (random_targets and steps_per_call != 1):
-        raise ValueError(f"K = {k} must be a multiple of {steps_per_call} policy steps per call; "
-                         "random targets need one call per policy step")
+    if random_targets and steps_per_call != 1:
+        raise ValueError("random targets need one call per policy step")
     m, n, nstep = sim.model, sim.num_worlds, sim.nsub * steps_per_call
     pool = mujoco.rollout.Rollout(nthread=rollout_nthread(setup.cell.threads))
     datas = [mujoco.MjData(m) for _ in range(setup.cell.threads)]
@@ -213,7 +223,7 @@ def rollout_stepper(setup: Setup, steps_per_call: int, random_targets: bool = Fa
     state = np.empty((n, nstep, standing.shape[1]))
     sensordata = np.empty((n, nstep, m.nsensordata))
     base_z = 1 + 2  # FULLPHYSICS state = [time, qpos (x, y, z, ...), ...]
-    fall_height = FALL_FRACTION * sim.robot.base_height
+    fallen_below = fall_height(sim)
     calls_per_restart, calls = k // steps_per_call, itertools.count()
     count = {"steps": 0, "resets": 0}
 
@@ -225,10 +235,10 @@ def rollout_stepper(setup: Setup, steps_per_call: int, random_targets: bool = Fa
             state0[:] = standing
         pool.rollout(sim.models, datas, state0, control, skip_checks=True, nstep=nstep,
                      state=state, sensordata=sensordata)
-        if random_targets or calls_per_restart > 1:
+        if calls_per_restart > 1:  # steps_per_call < K: the next call continues this one
             state0[:] = state[:, -1]
         if random_targets:
-            fallen = state0[:, base_z] < fall_height
+            fallen = state0[:, base_z] < fallen_below
             state0[fallen] = standing[fallen]
             count["steps"] += 1
             count["resets"] += int(fallen.sum())
@@ -237,7 +247,7 @@ def rollout_stepper(setup: Setup, steps_per_call: int, random_targets: bool = Fa
     if not random_targets:
         return Stepper(step=step, close=pool.close)
     return Stepper(step=step, close=pool.close, notes=lambda: resets_note(sim, count),
-                   warmup_calls=int(WARMUP_ROBOT_SECONDS / sim.policy_dt))
+                   warmup_calls=warmup_steps(sim))
 
 
 def physics_limit(setup: Setup) -> Stepper:
@@ -262,14 +272,14 @@ def batchsim_step(setup: Setup, idle_gap: float = 0.0) -> Stepper:
     """``BatchSim.step`` with random targets, then reset of fallen worlds, as the CLI does;
     ``idle_gap``: then busy-wait that many seconds in Python (the idle-gap row)."""
     sim = setup.sim
-    fall_height = FALL_FRACTION * sim.robot.base_height
+    fallen_below = fall_height(sim)
     count = {"steps": 0, "resets": 0}
     sim_steps = CallTimer(sim, "step")
 
     def step() -> int:
         sim.step(setup.targets[count["steps"] % len(setup.targets)])
         count["steps"] += 1
-        fallen = np.flatnonzero(sim.base_pos[:, 2] < fall_height)
+        fallen = np.flatnonzero(sim.base_pos[:, 2] < fallen_below)
         if fallen.size:
             sim.reset(fallen)
             count["resets"] += fallen.size
@@ -279,11 +289,9 @@ def batchsim_step(setup: Setup, idle_gap: float = 0.0) -> Stepper:
                 pass
         return sim.num_worlds
 
-    # Warm up for WARMUP_ROBOT_SECONDS of robot time: past the first falls, so the timed steps see
-    # the steady fall-and-reset cycle at every N (not only the standing start at large N).
     return Stepper(step=step, notes=lambda: f"{resets_note(sim, count)}; mean {sim_steps.mean_us():.0f} µs "
                                             f"per BatchSim.step",
-                   warmup_calls=int(WARMUP_ROBOT_SECONDS / sim.policy_dt), timing_starts=sim_steps.restart,
+                   warmup_calls=warmup_steps(sim), timing_starts=sim_steps.restart,
                    sim_step_us=sim_steps.mean_us)
 
 
@@ -336,7 +344,7 @@ def torchrl_env_step(setup: Setup, transformed: bool = False) -> Stepper:
         return c.worlds
 
     return Stepper(step=step, close=env.close, notes=split.note, timing_starts=split.restart,
-                   warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt),
+                   warmup_calls=warmup_steps(setup.sim),
                    sim_step_us=split.sim_steps.mean_us)
 
 
@@ -364,7 +372,7 @@ def pettingzoo_env_step(setup: Setup) -> Stepper:
         return 1
 
     return Stepper(step=step, notes=lambda: f"{resets_note(sim, count)}; {split.note()}", close=env.close,
-                   timing_starts=split.restart, warmup_calls=int(WARMUP_ROBOT_SECONDS / setup.sim.policy_dt),
+                   timing_starts=split.restart, warmup_calls=warmup_steps(setup.sim),
                    sim_step_us=split.sim_steps.mean_us)
 
 
@@ -599,8 +607,10 @@ def verdicts(rows: list[Row]) -> list[str]:
 
 
 def cells(robot: str, worlds: list[int], threads: list[int]) -> list[Cell]:
+    """The grid, plus the randomised cell where the grid holds its N and thread count."""
     grid = [Cell(robot, n, t, False) for n in worlds for t in threads]
-    return grid + [Cell(robot, *RANDOMIZED_CELL, True)]
+    n, t = RANDOMIZED_CELL
+    return grid + [Cell(robot, n, t, True)] * (n in worlds and t in threads)
 
 
 def int_list(text: str) -> list[int]:
