@@ -24,7 +24,6 @@ its own transformer memory (see :mod:`.policy`), and read back by :class:`BaseKL
 
 from __future__ import annotations
 
-import math
 from typing import Callable, Optional
 
 import torch
@@ -177,6 +176,8 @@ class Curriculum(TrainerHookBase):
         if BASE in self.companions:  # only init reads the base policy
             self.companions[BASE].awake = stage == "init"
         transformer = self.policy.transformer
+        if self.policy.held_dims is not None:  # single: the held upper body sits out PPO, as dual's actor does
+            self.policy.held_dims.hold(self.policy.groups["upper"] if stage == "base" else None)
         if stage == "base":
             self.stepper.ppo_actors = {transformer}
             self.stepper.stage_aux = {}
@@ -191,17 +192,6 @@ class Curriculum(TrainerHookBase):
         else:
             self.stepper.ppo_actors = None
             self.stepper.stage_aux = {}
-
-    def _reset_held_exploration(self) -> None:
-        """Leaving base with one actor for the whole body (``single``): PPO's entropy bonus raised
-        the std of its upper-body actions while the env held the upper body, and nothing pulled it
-        back (nothing those actions did reached the reward). They start the next stage at the
-        initial std, as the dual architecture's upper actor, which base leaves untouched, does."""
-        if self.policy.architecture != "single":
-            return
-        upper = torch.as_tensor(self.policy.groups["upper"])
-        with torch.no_grad():
-            self.policy.nets["whole"].head.log_std[upper] = math.log(self.policy.model.init_std)
 
     def _continue_base_memory(self) -> None:
         """The companion's memory was built by its network before the snapshot, and a memory
@@ -222,8 +212,6 @@ class Curriculum(TrainerHookBase):
                        and self._episode_s >= self.cfg.base_until_episode_s)
         if spent or good_enough:
             self.stage_start = frames
-            if self.stage == "base":
-                self._reset_held_exploration()
             self._enter(self.index + 1, snapshot_base=True)
             print(f"\ncurriculum: stage {self.stage!r} from {frames:,} frames", flush=True)
 

@@ -5,7 +5,9 @@ Two architectures (``model.architecture``):
 - ``dual`` (JAEGER): an MLP actor for the ``upper`` group and a Gated Transformer-XL actor for the
   ``lower`` group, each with its own Gaussian and its own PPO loss;
 - ``single`` (the paper's "JAEGER single" ablation): one transformer for the whole body, one
-  Gaussian over every joint, whose sampled action is split into the two groups' action keys.
+  Gaussian over every joint, whose sampled action is split into the two groups' action keys; the
+  dimensions the env holds (the upper body in the curriculum's base stage) are left out of its
+  log-probability and entropy (:mod:`.held_dims`).
 
 The transformer is recurrent in the Transformer-XL sense: it reads ``"lower_memory"`` and
 ``"lower_memory_valid"`` and writes their successors under ``"next"``, like TorchRL's
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 import torch
@@ -35,6 +38,7 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 
 from .config import ModelConfig
 from .deploy import PolicyStep
+from .held_dims import HeldDims, HeldDimsNormal
 from .networks import Critic, LowerActor, MLPActor
 
 GROUPS = ("upper", "lower")
@@ -90,6 +94,7 @@ class ActorCritic:
     groups: dict[str, np.ndarray]  # robot joint indices of each env group
     model: ModelConfig
     action_bounds: tuple[np.ndarray, np.ndarray]  # the env's (low, high) per joint, robot order
+    held_dims: Optional[HeldDims] = None  # single: the dims its Gaussian leaves out (curriculum)
 
     @property
     def acting(self) -> TensorDictSequential:
@@ -183,16 +188,18 @@ def build_policy(env, model: ModelConfig) -> ActorCritic:
                 "lower": transformer(robot.lower_idx.size)}
     else:
         nets = {"whole": transformer(robot.num_dof)}
+    held = HeldDims(robot.num_dof) if model.architecture == "single" else None
     actors = {}
     for name, net in nets.items():
         actors[name] = ProbabilisticActor(
             _gaussian_module(name, net, (name,)), in_keys={"loc": (name, "loc"), "scale": (name, "scale")},
-            out_keys=[(name, "action")], distribution_class=IndependentNormal, return_log_prob=True,
-            log_prob_key=(name, "action_log_prob"))
+            out_keys=[(name, "action")], return_log_prob=True, log_prob_key=(name, "action_log_prob"),
+            **({"distribution_class": IndependentNormal} if held is None else
+               {"distribution_class": HeldDimsNormal, "distribution_kwargs": {"held": held}}))
     critic = ValueOperator(Critic(task.state_dim, list(model.critic_hidden)), in_keys=["state"])
     return ActorCritic(model.architecture, actors, critic, nets,
                        {"upper": robot.upper_idx, "lower": robot.lower_idx}, model,
-                       (task.action_low, task.action_high))
+                       (task.action_low, task.action_high), held)
 
 
 def memory_specs(env, models: dict[str, ModelConfig]) -> Composite:

@@ -211,32 +211,41 @@ def test_single_transformer_acts_for_the_whole_body():
     env.close()
 
 
-def test_single_transformer_leaves_base_with_the_initial_upper_body_std(tmp_path):
-    """In base the env holds the upper body, so the whole-body actor's upper std only took the
-    entropy bonus; the next stage starts it where the dual architecture's upper actor still is."""
+def test_single_transformer_in_base_learns_through_its_lower_body_dims_only(tmp_path):
+    """In base the env holds the upper body: the whole-body Gaussian leaves those dimensions out
+    of its log-probability and entropy, so no gradient reaches their outputs, even under a large
+    entropy bonus (as none reaches the dual architecture's upper actor); from rl on they count."""
     cfg = tiny("jaeger-single", "run.total_frames=512", "curriculum.base_fraction=0.5",
                "curriculum.init_fraction=0", "curriculum.stages=['base', 'rl']", "ppo.entropy_coeff=1.0")
     run = MappoRun(cfg, tmp_path / "run", progress_bar=False)
-    curriculum, log_std = run.hooks["curriculum"], run.policy.nets["whole"].head.log_std
-    robot, initial = run.env.base_env.task.robot, np.log(cfg.model.init_std)
-    seen = {}
+    curriculum, head = run.hooks["curriculum"], run.policy.nets["whole"].head
+    robot = run.env.base_env.task.robot
+    up, low = robot.upper_idx, robot.lower_idx
+    outputs = lambda: {"log_std": head.log_std.detach().clone(), "weight": head.mean[-1].weight.detach().clone(),
+                       "bias": head.mean[-1].bias.detach().clone()}
+    seen = {"start": outputs()}
 
     def after_each_update():  # the last one in base is its end, before the curriculum moves on
-        if curriculum.stage == "base":
-            seen["base"] = log_std.detach().clone()
+        seen[curriculum.stage] = outputs()
 
-    def after_the_curriculum():
-        if curriculum.stage == "rl" and "rl" not in seen:
-            seen["rl"] = log_std.detach().clone()
+    def check_the_stored_log_prob(batch):  # the collector's log-prob is the masked one in base
+        if curriculum.stage == "base" and "batch" not in seen:
+            seen["batch"] = batch.reshape(-1)[:16].clone()
 
     run.trainer.register_op("post_optim", after_each_update)
-    run.trainer.register_op("post_steps", after_the_curriculum)
+    run.trainer.register_op("pre_steps_log", check_the_stored_log_prob)
     run.train()
     run.close()
-    up, low = robot.upper_idx, robot.lower_idx
-    assert (seen["base"][up] > initial + 1e-3).all()  # the bonus had raised them
-    np.testing.assert_allclose(seen["rl"][up].numpy(), initial, rtol=0, atol=1e-7)
-    torch.testing.assert_close(seen["rl"][low], seen["base"][low], rtol=0, atol=0)  # lower kept
+    for key, start in seen["start"].items():
+        torch.testing.assert_close(seen["base"][key][up], start[up], rtol=0, atol=0)  # held: untouched
+        assert not torch.equal(seen["base"][key][low], start[low])
+        assert not torch.equal(seen["rl"][key][up], start[up])  # free again in rl
+    flat = seen["batch"]
+    loc, scale = flat["whole", "loc"], flat["whole", "scale"]
+    lower_only = torch.distributions.Normal(loc[..., low], scale[..., low]).log_prob(
+        flat["whole", "action"][..., low]).sum(-1)
+    torch.testing.assert_close(flat["whole", "action_log_prob"], lower_only, rtol=1e-5, atol=1e-5)
+    assert run.policy.held_dims.held is None  # rl: every dimension counts
 
 
 # ------------------------------------------------------------------ the rsl_rl baseline
