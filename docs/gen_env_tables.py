@@ -265,7 +265,7 @@ EXPRESSIONS = {
                       "(HumanPlus form)"),
     "lower_dof_pos": ("exp(−4 · mean_{j∈lower} |q_ref,j − q_j|)",
                       "as upper_dof_pos; only in pose mode (root mode has no lower-body reference)"),
-    "feet_height": ("mean_{feet} exp(−10 |h_target − h|), h = sole-site z (world)",
+    "feet_height": ("mean_{feet} exp(−10 |h_target − h|), h = sole-site z above the terrain under it",
                     "h_target: root mode the gait clock (0 in stance, swing_height sine arc in swing, "
                     "0 when standing); pose mode the reference frame's sole heights (forward kinematics "
                     "of the clip)"),

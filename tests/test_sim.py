@@ -582,6 +582,44 @@ def test_rough_terrain_is_flat_within_a_metre_of_the_spawn_and_rough_beyond(sims
     assert heights(1.5).max() > 0.01
 
 
+def test_the_ground_under_the_soles_is_the_heightfield_surface_mujoco_collides_with(sims):
+    """``foot_ground`` reads the terrain under each sole (for the feet-height reward); its surface
+    is checked against MuJoCo's own rays at random points, past the field's edge too, and at
+    the soles of robots walked onto the bumps."""
+    from jaeger_marl.sim.kernels import ground_height
+    from jaeger_marl.sim.scene import ground_grid
+
+    sim = sims(n=3, terrain="rough")
+    model, data = sim.model, mujoco.MjData(sim.model)
+    data.qpos[2] = -10.0  # the robot out of the rays' way
+    mujoco.mj_forward(model, data)
+    ground, hit = model.geom("ground").id, np.zeros(1, np.int32)
+
+    def ray(x: float, y: float) -> float:
+        distance = mujoco.mj_ray(model, data, np.array([x, y, 1.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, hit)
+        assert hit[0] == ground
+        return 1.0 - distance
+
+    grid = ground_grid(model)
+    rng = np.random.default_rng(4)
+    for x, y in rng.uniform(-24.99, 24.99, (200, 2)):
+        assert ground_height(*grid, x, y) == pytest.approx(ray(x, y), abs=1e-9)
+    assert ground_height(*grid, 30.0, -3.0) == pytest.approx(ray(24.999999, -3.0), abs=1e-6)  # the edge's
+    assert np.isnan(ground_height(*grid, np.nan, 0.0))
+    qpos = np.tile(sim.default_qpos(), (3, 1))
+    qpos[:, :2] = [[3.0, 2.0], [-4.5, 7.25], [10.0, -6.0]]  # standing on the bumps
+    qpos[:, 2] += 0.06  # above the highest bump
+    sim.reset(qpos=qpos)
+    for _ in range(10):
+        sim.step(default_targets(sim))
+    expected = [[ray(*sim.foot_pos[w, f, :2]) for f in range(2)] for w in range(3)]
+    np.testing.assert_allclose(sim.foot_ground, expected, atol=1e-9)
+    assert np.ptp(sim.foot_ground) > 0.005
+    flat = sims(n=1)
+    flat.step(default_targets(flat))
+    np.testing.assert_array_equal(flat.foot_ground, 0.0)
+
+
 def test_unknown_terrain_rejected():
     with pytest.raises(ValueError, match="terrain"):
         BatchSim(get_robot("h1"), 1, terrain="lava")

@@ -343,6 +343,19 @@ def test_reward_is_the_sum_of_its_terms(tasks, mode):
     assert task.reward_terms["upper_dof_pos"].max() <= WEIGHTS["upper_dof_pos"] * task.dt
 
 
+def ground_below(sim, points: np.ndarray) -> np.ndarray:
+    """[..., 3] points -> [...] the height of the scene's ground under each, by MuJoCo's rays
+    (with the robot moved out of their way): independent of BatchSim's own ground reading."""
+    data = mujoco.MjData(sim.model)
+    data.qpos[2] = -10.0
+    mujoco.mj_forward(sim.model, data)
+    hit, flat = np.zeros(1, np.int32), points.reshape(-1, 3)
+    down = np.array([0.0, 0.0, -1.0])
+    heights = [1.0 - mujoco.mj_ray(sim.model, data, np.array([x, y, 1.0]), down, None, 1, -1, hit)
+               for x, y, _ in flat]
+    return np.array(heights).reshape(points.shape[:-1])
+
+
 def documented_terms(task: WbcTask) -> dict[str, np.ndarray]:
     """Every term as rewards.py's docstring states it (before weight x dt), in numpy from the
     task's and the simulator's arrays: an oracle for the compiled kernel."""
@@ -355,7 +368,8 @@ def documented_terms(task: WbcTask) -> dict[str, np.ndarray]:
     excess = np.maximum(np.linalg.norm(f, axis=2) / sim.weight[:, None] - cfg.max_contact_force, 0.0)
     return {
         "upper_dof_pos": tracking(up), "lower_dof_pos": tracking(lo),
-        "feet_height": np.exp(-10 * np.abs(task.ref_feet_height - sim.foot_pos[:, :, 2])).mean(axis=1),
+        "feet_height": np.exp(-10 * np.abs(task.ref_feet_height - (sim.foot_pos[:, :, 2] - ground_below(
+            sim, sim.foot_pos)))).mean(axis=1),
         "linear_velocity": np.exp(-4 * np.linalg.norm(task.command[:, :2] - task.base_lin_vel_heading,
                                                       axis=1)),
         "angular_velocity": np.exp(-4 * np.abs(task.command[:, 2] - sim.base_ang_vel[:, 2])),
@@ -378,10 +392,15 @@ def documented_terms(task: WbcTask) -> dict[str, np.ndarray]:
     }
 
 
-@pytest.mark.parametrize("mode", ["root", "pose"])
-def test_reward_terms_match_their_documented_formulas(tasks, mode):
+@pytest.mark.parametrize("mode,terrain", [("root", "flat"), ("pose", "flat"), ("root", "rough")])
+def test_reward_terms_match_their_documented_formulas(tasks, mode, terrain):
     every_term_on = {"alive": 1.0, "termination": -1.0}
-    task = tasks(n=4, mode=mode, reward_weights=every_term_on, randomization="paper")
+    task = tasks(n=4, mode=mode, reward_weights=every_term_on, randomization="paper", terrain=terrain)
+    if terrain == "rough":  # off the flat spawn disc, onto the bumps: the feet's heights count from them
+        qpos = np.tile(task.sim.default_qpos(), (4, 1))
+        qpos[:, :2] = [[3.0, 2.0], [-4.5, 7.25], [10.0, -6.0], [-8.0, -8.0]]
+        qpos[:, 2] += 0.06
+        task.sim.reset(qpos=qpos)
     rng = np.random.default_rng(3)
     seen_contact = seen_events = 0
     for _ in range(40):

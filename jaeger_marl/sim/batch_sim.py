@@ -28,7 +28,7 @@ from ..held import compiled_for, hold, kernel_input
 from ..robots.robot import Robot
 from . import kernels
 from .randomization import DYNAMICS_FIELDS, ModelRandomizer, Randomization
-from .scene import build_scene
+from .scene import build_scene, ground_grid
 
 # A joint or base speed above this (rad/s or m/s) is not a humanoid any more: treat as divergence.
 MAX_SPEED = 1.0e3
@@ -41,7 +41,7 @@ RETIRED_STATE = ("_rows", "_imu_pos")
 # with randomisation off cost about 10 µs of its 70, a tight loop, 2026-12-19).
 _REBUILT = ("_pool", "_arrays", "_before_rollout", "_after_rollout", "_nominal")
 # How a snapshot maps onto the simulator: its scalars, fields it no longer has, fields it derives.
-_SNAPSHOT_FIELDS = dict(scalars=("_head",), retired=RETIRED_STATE, derived=("weight",))
+_SNAPSHOT_FIELDS = dict(scalars=("_head",), retired=RETIRED_STATE, derived=("weight", "foot_ground"))
 
 
 class BatchSim:
@@ -52,7 +52,8 @@ class BatchSim:
     at the IMU site,
     ``base_lin_vel_world`` [N,3], ``joint_pos`` / ``joint_vel`` / ``joint_acc`` / ``torque`` [N,dof],
     ``foot_pos`` / ``foot_vel`` / ``foot_force`` [N,2,3] (left, right; force on the foot, world frame),
-    ``foot_contact`` [N,2], ``diverged`` [N] (worlds reset during the last step), ``targets`` [N,dof].
+    ``foot_contact`` [N,2], ``foot_ground`` [N,2] (the terrain's height under each sole, 0 on the
+    flat ground), ``diverged`` [N] (worlds reset during the last step), ``targets`` [N,dof].
     """
 
     def __init__(self, robot: Robot, num_worlds: int = 1, *, nthread: int = 1,
@@ -112,6 +113,7 @@ class BatchSim:
         self._prev_joint_vel = np.zeros((n, robot.num_dof))
         self.foot_force = np.zeros((n, 2, 3))
         self.foot_contact = np.zeros((n, 2), dtype=bool)
+        self.foot_ground = np.zeros((n, 2))
         self.diverged = np.zeros(n, dtype=bool)
         self.targets = np.zeros((n, robot.num_dof))
         # The robot's weight (N) under each world's drawn link masses: foot forces are read in it.
@@ -167,6 +169,7 @@ class BatchSim:
         """The arrays :mod:`.kernels` works on, held once (rebuilt after unpickling)."""
         m = self.model
         feet = ("left", "right")
+        heights, centre, half = ground_grid(m)  # not kept: snapshots would copy a whole heightfield
         self._arrays = hold(kernels.SimArrays(
             state=self._state, traj_state=self._traj_state, traj_sens=self._traj_sens,
             control=self._control, target_history=self._history, lag=self._lag,
@@ -175,11 +178,12 @@ class BatchSim:
             episode_steps=self.episode_steps, joint_acc=self.joint_acc,
             prev_joint_vel=self._prev_joint_vel, base_lin_vel=self.base_lin_vel,
             foot_pos=self.foot_pos, foot_vel=self.foot_vel, foot_force=self.foot_force,
-            foot_contact=self.foot_contact, diverged=self.diverged,
+            foot_contact=self.foot_contact, foot_ground=self.foot_ground, diverged=self.diverged,
             imu_pos=m.site_pos[m.site("imu").id].copy(),
             foot_pos_adr=np.array([self._sensor(f"{f}_sole_pos").start for f in feet]),
             foot_vel_adr=np.array([self._sensor(f"{f}_sole_vel").start for f in feet]),
             foot_force_adr=np.array([self._sensor(f"{f}_foot_force").start for f in feet]),
+            ground_heights=heights, ground_centre=centre, ground_half=half,
             nq=m.nq, nv=m.nv, push_every=self._push_every, policy_dt=self.policy_dt,
             physics_dt=self.dt, max_speed=MAX_SPEED, contact_threshold=CONTACT_THRESHOLD))
         self._before_rollout = compiled_for(kernels.before_rollout, self._arrays, self.targets, self._head)
@@ -291,6 +295,7 @@ class BatchSim:
         self.weight[:] = self.mass_scale @ self._link_weights  # snapshots before it was kept
         for w in range(self.num_worlds):
             self._apply_dynamics(w)
+        kernels.read_sensors(self._arrays)  # the ground under the soles, which older snapshots lack
 
     def _apply_dynamics(self, w: int) -> None:
         """Write world ``w``'s drawn dynamics (friction, masses, CoM, gains) into its model."""

@@ -38,11 +38,15 @@ class SimArrays(NamedTuple):
     foot_vel: np.ndarray  # [N, 2, 3]
     foot_force: np.ndarray  # [N, 2, 3] force on the foot, world frame
     foot_contact: np.ndarray  # [N, 2]
+    foot_ground: np.ndarray  # [N, 2] the terrain's height under each sole
     diverged: np.ndarray  # [N]
     imu_pos: np.ndarray  # [3] the IMU site in the base frame
     foot_pos_adr: np.ndarray  # [2] sensordata address of each sole's position (3 values)
     foot_vel_adr: np.ndarray  # [2]
     foot_force_adr: np.ndarray  # [2] the force the foot exerts (negated into foot_force)
+    ground_heights: np.ndarray  # [nrow, ncol] the terrain's vertices (scene.ground_grid)
+    ground_centre: np.ndarray  # [3]
+    ground_half: np.ndarray  # [2] half extents in x, y
     nq: int
     nv: int
     push_every: int  # policy steps between pushes, 0 for none
@@ -53,6 +57,26 @@ class SimArrays(NamedTuple):
 
 
 NOT_FINITE, NO_PUSH, PUSH_DUE = -1, 0, 1  # what before_rollout reports
+
+
+@njit(cache=True, inline="always")
+def ground_height(heights, centre, half, x, y):
+    """The terrain's z under (x, y): MuJoCo's heightfield surface, two triangles per grid cell
+    split along its (row, col)-(row + 1, col + 1) diagonal (exact against mj_ray); past the edge,
+    the edge's height; NaN for a non-finite point (a diverged world)."""
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return math.nan
+    nrow, ncol = heights.shape
+    fx = min(max((x - centre[0] + half[0]) / (2.0 * half[0]) * (ncol - 1), 0.0), ncol - 1.0)
+    fy = min(max((y - centre[1] + half[1]) / (2.0 * half[1]) * (nrow - 1), 0.0), nrow - 1.0)
+    c, r = min(int(fx), ncol - 2), min(int(fy), nrow - 2)
+    ax, ay = fx - c, fy - r
+    h00, h11 = heights[r, c], heights[r + 1, c + 1]
+    if ax >= ay:
+        z = h00 + ax * (heights[r, c + 1] - h00) + ay * (h11 - heights[r, c + 1])
+    else:
+        z = h00 + ay * (heights[r + 1, c] - h00) + ax * (h11 - heights[r + 1, c])
+    return centre[2] + z
 
 
 @njit(cache=True, inline="always")
@@ -148,7 +172,7 @@ def after_reset(holder, ids, start_qpos):
 @njit(cache=True)
 def read_sensors(holder):
     """The IMU's velocimeter at the final state; the soles and foot forces from the last substep's
-    record; foot contact from the vertical force."""
+    record; foot contact from the vertical force; the ground under each sole."""
     s = holder.arrays
     qpos = s.state[:, 1:1 + s.nq]
     qvel = s.state[:, 1 + s.nq:1 + s.nq + s.nv]
@@ -161,3 +185,5 @@ def read_sensors(holder):
                 s.foot_vel[w, foot, i] = sens[s.foot_vel_adr[foot] + i]
                 s.foot_force[w, foot, i] = -sens[s.foot_force_adr[foot] + i]
             s.foot_contact[w, foot] = s.foot_force[w, foot, 2] > s.contact_threshold
+            s.foot_ground[w, foot] = ground_height(s.ground_heights, s.ground_centre, s.ground_half,
+                                                   s.foot_pos[w, foot, 0], s.foot_pos[w, foot, 1])

@@ -28,6 +28,20 @@ def rough_heights(n: int, half_extent: float, rng: np.random.Generator, flat_rad
     return noise
 
 
+def ground_grid(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ground of a scene as (heights [nrow, ncol] in m, centre (x, y, z), half extents (x, y)):
+    a heightfield's own vertices (rows along y), or, for the plane, a flat 2 x 2 grid."""
+    geom = model.geom(GROUND)
+    centre = np.array(geom.pos, dtype=float)
+    if int(geom.type[0]) == int(mujoco.mjtGeom.mjGEOM_PLANE):
+        return np.zeros((2, 2)), centre, np.ones(2)
+    h = int(geom.dataid[0])
+    nrow, ncol = int(model.hfield_nrow[h]), int(model.hfield_ncol[h])
+    adr = int(model.hfield_adr[h])
+    heights = model.hfield_data[adr:adr + nrow * ncol].reshape(nrow, ncol) * model.hfield_size[h, 2]
+    return heights.astype(float), centre, np.array(model.hfield_size[h, :2], dtype=float)
+
+
 def build_scene(robot: Robot, terrain: str = "flat", *, seed: int = 0,
                 rough_amplitude: float = 0.05, half_extent: float = 25.0) -> mujoco.MjModel:
     """Compile the robot standing on ``terrain`` ("flat" plane, or "rough" heightfield)."""

@@ -136,7 +136,7 @@ class WbcTask:
         self.reward_terms = {t.name: self._term_values[row] for t, row in zip(self.terms, self._active_rows)}
         simulator = {name: getattr(sim, name) for name in (
             "base_pos", "base_quat", "base_lin_vel_world", "base_lin_vel", "base_ang_vel", "joint_pos",
-            "joint_vel", "joint_acc", "torque", "foot_pos", "foot_force", "foot_contact", "diverged",
+            "joint_vel", "joint_acc", "torque", "foot_pos", "foot_force", "foot_contact", "foot_ground", "diverged",
             "friction", "mass_scale", "base_com_offset", "kp_scale", "kd_scale", "delay_substeps",
             "weight")}
         task = {name: getattr(self, name) for name in (

@@ -38,6 +38,7 @@ class TaskArrays(NamedTuple):
     foot_pos: np.ndarray  # [N, 2, 3]
     foot_force: np.ndarray  # [N, 2, 3]
     foot_contact: np.ndarray  # [N, 2]
+    foot_ground: np.ndarray  # [N, 2] the terrain's height under each sole
     diverged: np.ndarray  # [N]
     friction: np.ndarray  # [N]
     mass_scale: np.ndarray  # [N, nbody - 1]

@@ -7,8 +7,9 @@ depend on the control rate. Where the paper's expression is ambiguous the legged
 - joint tracking: exp(-4 * mean_j |q_ref - q|) (HumanPlus' form; the mean keeps 9- and 12-joint
   groups on one scale); velocity tracking: exp(-4 * ||v_cmd - v||) on the planar base velocity in
   the heading frame and on the yaw rate.
-- feet height: mean over feet of exp(-10 * |h_target - h|); h_target follows the gait clock in root
-  mode (0 in stance, a 0.08 m sine arc in swing) and the reference motion's sole heights in pose mode.
+- feet height: mean over feet of exp(-10 * |h_target - h|), h the sole's height above the terrain
+  under it; h_target follows the gait clock in root mode (0 in stance, a 0.08 m sine arc in swing)
+  and the reference motion's sole heights in pose mode.
 - limits: count of joints beyond ``soft_limit`` of their position / velocity / torque limit.
 - torque: sum tau^2; feet air time: legged_gym's sum((t_air - target) * first_contact) with the
   paper's 0.25 s target (legged_gym's is 0.5 s), only while a planar command is given; contact
@@ -121,8 +122,9 @@ def score(c, out):
     for w in range(out.shape[1]):
         out[UPPER_DOF_POS, w] = _tracking(c.ref_dof, c.joint_pos, c.upper_idx, w)
         out[LOWER_DOF_POS, w] = _tracking(c.ref_dof, c.joint_pos, c.lower_idx, w)
-        out[FEET_HEIGHT, w] = 0.5 * (math.exp(-10.0 * abs(c.ref_feet_height[w, 0] - c.foot_pos[w, 0, 2]))
-                                  + math.exp(-10.0 * abs(c.ref_feet_height[w, 1] - c.foot_pos[w, 1, 2])))
+        lift = (c.foot_pos[w, 0, 2] - c.foot_ground[w, 0], c.foot_pos[w, 1, 2] - c.foot_ground[w, 1])
+        out[FEET_HEIGHT, w] = 0.5 * (math.exp(-10.0 * abs(c.ref_feet_height[w, 0] - lift[0]))
+                                  + math.exp(-10.0 * abs(c.ref_feet_height[w, 1] - lift[1])))
         out[LINEAR_VELOCITY, w] = math.exp(-4.0 * math.hypot(c.command[w, 0] - c.base_lin_vel_heading[w, 0],
                                                           c.command[w, 1] - c.base_lin_vel_heading[w, 1]))
         out[ANGULAR_VELOCITY, w] = math.exp(-4.0 * abs(c.command[w, 2] - c.base_ang_vel[w, 2]))
