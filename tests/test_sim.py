@@ -718,12 +718,14 @@ def test_state_dict_continues_exactly_and_loads_earlier_versions(sims):
         for key in a:
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     # a checkpoint written before the step's kernels also held these derived arrays
-    # and it had no weight per world (derived from the masses)
+    # and it had no weight per world (derived from the masses) nor the ground under the soles
     earlier = {**saved, "_rows": np.zeros((3, sim.nsub), dtype=np.int64), "_imu_pos": np.zeros(3)}
-    del earlier["weight"]
+    del earlier["weight"], earlier["foot_ground"]
     sim.weight[:] = 0.0
+    sim.foot_ground[:] = np.nan
     sim.load_state_dict(earlier)
     np.testing.assert_array_equal(sim.weight, saved["weight"])
+    np.testing.assert_array_equal(sim.foot_ground, saved["foot_ground"])
     np.testing.assert_array_equal(rollout(sim, 6, seed=9)[-1]["qpos"], first[-1]["qpos"])
     with pytest.raises(ValueError, match="snapshot field '_unknown'"):
         sim.load_state_dict({**saved, "_unknown": np.zeros(2)})
