@@ -27,7 +27,7 @@ class HeldDims:
     def __init__(self, num_dims: int):
         self.num_dims = num_dims
         self.held: Optional[np.ndarray] = None
-        self._masks: dict[torch.device, torch.Tensor] = {}
+        self._masks: dict[tuple[torch.device, torch.dtype], torch.Tensor] = {}
 
     def hold(self, dims: Optional[np.ndarray]) -> None:
         self.held = None if dims is None or not len(dims) else np.asarray(dims, dtype=np.int64)
@@ -37,11 +37,11 @@ class HeldDims:
         """[num_dims] 1 for the free dimensions, 0 for the held ones (None while none is held)."""
         if self.held is None:
             return None
-        if device not in self._masks:
+        if (device, dtype) not in self._masks:
             mask = torch.ones(self.num_dims, dtype=dtype, device=device)
             mask[torch.as_tensor(self.held, device=device)] = 0
-            self._masks[device] = mask
-        return self._masks[device]
+            self._masks[device, dtype] = mask
+        return self._masks[device, dtype]
 
 
 class HeldDimsNormal(IndependentNormal):

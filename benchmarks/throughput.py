@@ -42,7 +42,7 @@ DEFAULT_OUT = HERE / "results" / "throughput.md"
 TARGET_RATIO, TARGET_WORLDS, TARGET_THREADS = 0.9, 64, 2  # the issue's acceptance point
 RANDOMIZED_CELL = (64, 2)  # (N, threads) of the extra row with the paper's randomisation on
 TARGET_BANK = 64  # distinct random target batches, cycled (so the policy's RNG is not timed)
-WARMUP_ROBOT_SECONDS = 3.0  # BatchSim warm-up; open-loop worlds fall about once per 1.5 s
+WARMUP_ROBOT_SECONDS = 3.0  # the stepped rows' warm-up; open-loop worlds fall about once per 1.5 s
 FALL_FRACTION = 0.5  # a world is fallen when its base is below this fraction of standing height
 # The idle-gap row's busy-wait per N: about the env rows' own work per step on the development
 # machines (PettingZoo at N = 1: 26-55 µs; TorchRL at N = 64: 0.9-1.3 ms).
@@ -235,7 +235,7 @@ def rollout_stepper(setup: Setup, steps_per_call: int, random_targets: bool = Fa
             state0[:] = standing
         pool.rollout(sim.models, datas, state0, control, skip_checks=True, nstep=nstep,
                      state=state, sensordata=sensordata)
-        if calls_per_restart > 1:  # steps_per_call < K: the next call continues this one
+        if random_targets or calls_per_restart > 1:  # the next call continues this one
             state0[:] = state[:, -1]
         if random_targets:
             fallen = state0[:, base_z] < fallen_below
@@ -529,8 +529,9 @@ def header(args: argparse.Namespace, command: str) -> list[str]:
         f"row except the one marked `paper`: `Randomization()` at N={RANDOMIZED_CELL[0]}, "
         f"{RANDOMIZED_CELL[1]} threads (its limit uses the same randomised per-world models).",
         f"- each number: the best of {args.rounds} interleaved rounds of {args.seconds / args.rounds:.2f} s "
-        f"after a warm-up of {args.warmup:g} s per row (BatchSim: at least {WARMUP_ROBOT_SECONDS:g} s "
-        f"of robot time, so its worlds are in the steady fall-and-reset cycle); flat terrain; "
+        f"after a warm-up of {args.warmup:g} s per row (BatchSim, our env rows and the random-target "
+        f"rollout: at least {WARMUP_ROBOT_SECONDS:g} s of robot time, so their worlds are in the steady "
+        f"fall-and-reset cycle); flat terrain; "
         f"seed {args.seed}.",
         "- other load: cores kept busy by *other* processes during the cell (/proc/stat minus this "
         f"process). Each cell waits for other load < {args.quiet_load:g} cores (at most "
@@ -610,7 +611,7 @@ def cells(robot: str, worlds: list[int], threads: list[int]) -> list[Cell]:
     """The grid, plus the randomised cell where the grid holds its N and thread count."""
     grid = [Cell(robot, n, t, False) for n in worlds for t in threads]
     n, t = RANDOMIZED_CELL
-    return grid + [Cell(robot, n, t, True)] * (n in worlds and t in threads)
+    return grid + ([Cell(robot, n, t, True)] if n in worlds and t in threads else [])
 
 
 def int_list(text: str) -> list[int]:

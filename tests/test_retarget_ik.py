@@ -87,7 +87,7 @@ def test_smoothness_term_reduces_frame_to_frame_jitter():
     for bad, match in (({"smoothness": float("nan")}, "weights must be finite and >= 0"),
                        ({"posture": float("inf")}, "weights must be finite and >= 0"),
                        ({"learning_rate": float("inf")}, "finite learning_rate > 0"),
-                       ({"final_lr_fraction": 0.0}, r"final_lr_fraction in \(0, 1\]")):
+                       ({"final_lr_fraction": float("nan")}, r"final_lr_fraction in \[0, 1\]")):
         with pytest.raises(ValueError, match=match):
             IKConfig(**bad)
 

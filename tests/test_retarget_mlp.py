@@ -114,6 +114,20 @@ def test_streaming_equals_batched(tiny, motion):
     np.testing.assert_allclose(stream(joints[0] * 0.0), expected[0], atol=1e-4)
 
 
+def test_a_copied_streaming_retargeter_computes_as_the_original(tiny, motion):
+    """Its flat feature view must follow the copy's own features (a copied view would be a
+    separate, stale array)."""
+    import copy
+    import pickle
+
+    mlp, fit = tiny
+    stream = StreamingRetargeter(mlp, fit)
+    joints = motion.positions[:, [motion.index(n) for n in stream.joint_names]]
+    expected = [stream(joints[t]).copy() for t in (3, 30)]
+    for clone in (copy.deepcopy(stream), pickle.loads(pickle.dumps(stream))):
+        np.testing.assert_array_equal([clone(joints[t]).copy() for t in (3, 30)], expected)
+
+
 def test_streaming_refuses_non_finite_joints_and_other_shapes(tiny, motion):
     """np.clip keeps NaN: a dropout sent as NaN would reach the robot as its joint targets."""
     mlp, fit = tiny

@@ -626,8 +626,12 @@ def test_state_dict_restores_the_infos_and_refuses_a_partial_snapshot(tasks):
     bad_sim = {"task": saved["task"], "sim": {k: v for k, v in saved["sim"].items() if k != "rng"}}
     bad_field = {"task": {**saved["task"], "clip_time": np.zeros(4)}, "sim": saved["sim"]}
     bad_rng = {"task": {**saved["task"], "rng": {"bit_generator": "MT19937"}}, "sim": saved["sim"]}
+    bad_slot = {"task": {**saved["task"], "_slot": task.history}, "sim": saved["sim"]}  # past the ring
+    bad_head = {"task": saved["task"], "sim": {**saved["sim"], "_head": "0"}}
     for bad, message in ((bad_sim, r"BatchSim lacks \['rng'\]"), (bad_field, "'clip_time' does not fit"),
-                         (bad_rng, "'rng' is not a PCG64 state"), ({"task": saved["task"]}, "holds 'task' and 'sim'")):
+                         (bad_rng, "'rng' is not a PCG64 state"), ({"task": saved["task"]}, "holds 'task' and 'sim'"),
+                         (bad_slot, rf"'_slot' of a WbcTask must be an integer in \[0, {task.history}\)"),
+                         (bad_head, r"'_head' of a BatchSim must be an integer in \[0, \d+\), got '0'")):
         with pytest.raises(ValueError, match=message):
             task.load_state_dict(bad)
         assert_snapshots_equal(task.state_dict(), now)

@@ -43,8 +43,8 @@ class IKConfig:
     def __post_init__(self):
         if self.iterations < 1 or not 0 < self.learning_rate < math.inf:
             raise ValueError(f"IKConfig needs iterations >= 1 and a finite learning_rate > 0, got {self}")
-        if not 0 < self.final_lr_fraction <= 1:
-            raise ValueError(f"IKConfig needs final_lr_fraction in (0, 1], got {self}")
+        if not 0 <= self.final_lr_fraction <= 1:  # 0: the cosine decays to zero at the end
+            raise ValueError(f"IKConfig needs final_lr_fraction in [0, 1], got {self}")
         if not (0 <= self.posture < math.inf and 0 <= self.smoothness < math.inf):  # NaN fails too
             raise ValueError(f"IKConfig weights must be finite and >= 0, got {self}")
 

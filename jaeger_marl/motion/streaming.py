@@ -63,6 +63,12 @@ class StreamingRetargeter:
         tmp += 1.0
         h *= tmp
 
+    def __setstate__(self, state: dict) -> None:
+        """A copy (pickle, deepcopy) gets its own features and their flat view of them: copied,
+        the view would be a separate array that the call's writes to the features never reach."""
+        self.__dict__.update(state)
+        self._flat = self._feat.reshape(-1)
+
     def _refuse(self, joints: np.ndarray) -> None:
         bad = np.flatnonzero(~np.isfinite(joints).all(axis=1))
         names = [self.joint_names[j] for j in bad] if bad.size else "too large to combine"

@@ -40,8 +40,6 @@ RETIRED_STATE = ("_rows", "_imu_pos")
 # bindings, and the nominal dynamics (derived, but kept: building them on every reset of a world
 # with randomisation off cost about 10 µs of its 70, a tight loop, 2026-12-19).
 _REBUILT = ("_pool", "_arrays", "_before_rollout", "_after_rollout", "_nominal")
-# How a snapshot maps onto the simulator: its scalars, fields it no longer has, fields it derives.
-_SNAPSHOT_FIELDS = dict(scalars=("_head",), retired=RETIRED_STATE, derived=("weight", "foot_ground"))
 
 
 class BatchSim:
@@ -284,14 +282,19 @@ class BatchSim:
 
     def state_dict(self) -> dict:
         """Everything needed to continue exactly from here (physics, delays, randomisation, RNG)."""
-        return snapshot.take(self, scalars=_SNAPSHOT_FIELDS["scalars"])
+        return snapshot.take(self, scalars=("_head",))
+
+    def _snapshot_fields(self) -> dict:
+        """How a snapshot maps onto the simulator: its scalar (a slot of the target ring), the
+        fields it no longer has, the fields it derives."""
+        return dict(scalars={"_head": self._depth}, retired=RETIRED_STATE, derived=("weight", "foot_ground"))
 
     def check_state_dict(self, state: dict) -> None:
         """A ValueError if ``state`` is not a snapshot this simulator can load; changes nothing."""
-        snapshot.check(self, state, **_SNAPSHOT_FIELDS)
+        snapshot.check(self, state, **self._snapshot_fields())
 
     def load_state_dict(self, state: dict) -> None:
-        snapshot.restore(self, state, **_SNAPSHOT_FIELDS)
+        snapshot.restore(self, state, **self._snapshot_fields())
         self.weight[:] = self.mass_scale @ self._link_weights  # snapshots before it was kept
         for w in range(self.num_worlds):
             self._apply_dynamics(w)

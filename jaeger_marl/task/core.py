@@ -44,8 +44,6 @@ from .rewards import REWARD_NAMES, active_terms
 CLOCK_TOLERANCE = 1e-9  # s; far above the rounding of summed policy steps, far below a step
 # What _bind_views makes, not pickled: views (their copies would be detached) and kernel bindings.
 _BOUND = ("_arrays", "_prepare_step", "_after_step", "reward_terms", "_flat_ring")
-# How a snapshot maps onto the task: its scalar, and the field a restore rebuilds (the infos' row).
-_SNAPSHOT_FIELDS = dict(scalars=("_slot",), derived=("info_values",))
 
 
 @functools.lru_cache(maxsize=8)
@@ -212,7 +210,11 @@ class WbcTask:
 
     def state_dict(self) -> dict:
         """Everything needed to continue exactly from here (the motion library is configuration)."""
-        return {"task": snapshot.take(self, scalars=_SNAPSHOT_FIELDS["scalars"]), "sim": self.sim.state_dict()}
+        return {"task": snapshot.take(self, scalars=("_slot",)), "sim": self.sim.state_dict()}
+
+    def _snapshot_fields(self) -> dict:
+        """Its scalar (the ring's newest slot) and the field a restore rebuilds (the infos' row)."""
+        return dict(scalars={"_slot": self.history}, derived=("info_values",))
 
     def load_state_dict(self, state: dict) -> None:
         """Continue from a :meth:`state_dict`. Both parts are checked before either is loaded: a
@@ -220,9 +222,9 @@ class WbcTask:
         if not isinstance(state, dict) or state.keys() != {"task", "sim"}:
             got = sorted(state) if isinstance(state, dict) else type(state).__name__
             raise ValueError(f"a WbcTask snapshot holds 'task' and 'sim', got {got}")
-        snapshot.check(self, state["task"], **_SNAPSHOT_FIELDS)
+        snapshot.check(self, state["task"], **self._snapshot_fields())
         self.sim.check_state_dict(state["sim"])
-        snapshot.restore(self, state["task"], **_SNAPSHOT_FIELDS)
+        snapshot.restore(self, state["task"], **self._snapshot_fields())
         self.sim.load_state_dict(state["sim"])
         kernels.record_info(self._arrays, np.arange(self.num_worlds))
 

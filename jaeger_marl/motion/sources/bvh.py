@@ -4,8 +4,10 @@ The reader follows the BVH layout (HIERARCHY of ROOT/JOINT/End Site with OFFSET 
 then MOTION with Frames, Frame Time and one line of channel values per frame). Rotation channels
 are Euler angles in degrees applied in the order they are listed (intrinsic). A position channel
 gives its axis of the joint's translation; the axes without one keep the OFFSET's (the root's
-OFFSET is usually 0). End Sites carry no data and are skipped. Units and the up axis differ between datasets, hence ``scale`` and
-``up_axis`` (LAFAN1: centimetres, y-up; CMU from cgspeed: 0.056444 m per unit, y-up).
+OFFSET is usually 0; readers differ on this case, which files with all three channels never
+meet). End Sites carry no data and are skipped. Units and the up axis differ between datasets,
+hence ``scale`` and ``up_axis`` (LAFAN1: centimetres, y-up; CMU from cgspeed: 0.056444 m per
+unit, y-up).
 """
 
 from __future__ import annotations
@@ -98,7 +100,7 @@ def _parse_hierarchy(tok: _Tokens) -> list[_Joint]:
                 raise ValueError(f"{tok.path}: CHANNELS must be a whole number of channels, got {n}")
             n = int(n)
             chans = [tok.next("channel name") for _ in range(n)]
-            if stack[-1] < 0:
+            if stack[-1] < 0 and n:
                 raise ValueError(f"{tok.path}: an End Site has CHANNELS (it carries no data)")
             joint = joints[stack[-1]]
             joint.channels, joint.first_column = chans, columns
