@@ -24,23 +24,27 @@ class PolicyStep(nn.Module):
     joint.
 
     It holds the given networks themselves, not copies, and puts them in eval mode; they have
-    no dropout or batch norm, so that changes nothing for a training run that shares them."""
+    no dropout or batch norm, so that changes nothing for a training run that shares them. Its
+    own tensors (joint order, bounds, the initial memory) are made on the networks' device."""
 
     def __init__(self, transformer: LowerActor, bounds: tuple[np.ndarray, np.ndarray],
                  upper: MLPActor | None = None, upper_idx: np.ndarray | None = None,
                  lower_idx: np.ndarray | None = None):
         super().__init__()
         self.transformer, self.upper = transformer.eval(), None if upper is None else upper.eval()
+        device = next(transformer.parameters()).device  # a CUDA run's networks stay where they are
         # [upper actions, lower actions][order] puts every action at its joint's index
-        order = None if upper is None else torch.as_tensor(np.argsort(np.concatenate([upper_idx, lower_idx])))
+        order = None if upper is None else torch.as_tensor(np.argsort(np.concatenate([upper_idx, lower_idx])),
+                                                           device=device)
         self.register_buffer("order", order, persistent=False)
         for name, bound in zip(("low", "high"), bounds):  # per joint, robot order
-            self.register_buffer(name, torch.as_tensor(bound, dtype=torch.float32), persistent=False)
+            self.register_buffer(name, torch.as_tensor(bound, dtype=torch.float32, device=device), persistent=False)
 
     def initial_memory(self, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
         """An episode's start: no valid memory slot."""
-        shape = self.transformer.transformer.memory_shape()
-        return torch.zeros(batch, *shape), torch.zeros(batch, shape[0], dtype=torch.bool)
+        shape, device = self.transformer.transformer.memory_shape(), self.low.device
+        return (torch.zeros(batch, *shape, device=device),
+                torch.zeros(batch, shape[0], dtype=torch.bool, device=device))
 
     def forward(self, upper_obs: torch.Tensor, lower_obs: torch.Tensor, memory: torch.Tensor,
                 valid: torch.Tensor):
@@ -74,12 +78,14 @@ class DeployedPolicy:
         """Actions within the bounds (robot joint order) from the two agents' observation windows."""
         upper = checked_window("upper_obs", upper_obs, (self._upper_width,))
         lower = checked_window("lower_obs", lower_obs, (None,))
-        if lower.size % self._step_obs:
-            raise ValueError(f"lower_obs: {lower.size} values are not whole steps of {self._step_obs}")
-        actions, self._memory, self._valid = self.step(torch.from_numpy(upper)[None],
-                                                       torch.from_numpy(lower)[None],
+        if lower.size == 0 or lower.size % self._step_obs:
+            raise ValueError(f"lower_obs: {lower.size} values are not a whole number (>= 1) of steps of "
+                             f"{self._step_obs}")
+        device = self.step.low.device  # the networks' (numpy in and out either way)
+        actions, self._memory, self._valid = self.step(torch.from_numpy(upper)[None].to(device),
+                                                       torch.from_numpy(lower)[None].to(device),
                                                        self._memory, self._valid)
-        return actions[0].numpy()
+        return actions[0].cpu().numpy()
 
     def targets(self, upper_obs: np.ndarray, lower_obs: np.ndarray) -> np.ndarray:
         """PD position targets (rad): default pose + action_scale * action."""

@@ -13,6 +13,7 @@ in the checkpoint's own evaluation.
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import json
 import logging
@@ -56,7 +57,9 @@ def export_onnx(step: PolicyStep, robot: Robot, upper_width: int, lower_width: i
     configuration (``TrainConfig.to_dict()``), stored so that the file can be evaluated like its
     checkpoint."""
     require_exporter()
-    step = step.eval()
+    if check_steps < 2:  # the random sequences restart their memory half-way through
+        raise ValueError(f"check_steps must be at least 2, got {check_steps}")
+    step = copy.deepcopy(step).cpu().eval()  # onnxruntime runs on the CPU; the caller's networks stay put
     # A batch of two, not one, traces the batch as a dimension: torch.export specialises size 1.
     memory, valid = step.initial_memory(2)
     example = (torch.zeros(2, upper_width), torch.zeros(2, lower_width), memory, valid)

@@ -26,8 +26,11 @@ class OnnxActor:
 
     @property
     def config(self) -> TrainConfig:
-        """The configuration of the run the file was exported from."""
-        return TrainConfig.from_dict(self.policy.metadata["config"])
+        """The configuration of the run the file was exported from, on the CPU, where onnxruntime
+        runs the file (a run trained on CUDA is scored on a machine without a GPU too)."""
+        cfg = TrainConfig.from_dict(self.policy.metadata["config"])
+        cfg.run.device = "cpu"
+        return cfg
 
     def __call__(self, td: TensorDictBase) -> TensorDictBase:
         window = {g: td.get((g, "observation"))[:, 0].cpu().numpy() for g in self.groups}

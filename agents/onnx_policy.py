@@ -9,6 +9,7 @@ file's metadata carries the robot's joint order, default pose and action scale.
 from __future__ import annotations
 
 import json
+import numbers
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,8 @@ from jaeger_marl import MissingExtra
 METADATA_KEY = "jaeger_marl"
 INPUTS = ("upper_obs", "lower_obs", "memory", "memory_valid")
 OUTPUTS = ("actions", "memory_out", "memory_valid_out")
+REQUIRED_METADATA = ("robot", "joint_names", "default_pose", "action_scale", "upper_width", "lower_width",
+                     "memory_shape")
 
 
 class OnnxPolicy:
@@ -29,7 +32,7 @@ class OnnxPolicy:
             import onnxruntime
         except ImportError as exc:
             raise MissingExtra("OnnxPolicy needs onnxruntime: pip install 'jaeger-marl[deploy]'") from exc
-        if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
+        if not isinstance(threads, numbers.Integral) or isinstance(threads, bool) or threads < 1:
             raise ValueError(f"threads must be a positive integer, got {threads!r}")
         path = Path(path)
         if not path.is_file():
@@ -46,7 +49,14 @@ class OnnxPolicy:
         if METADATA_KEY not in meta or names != (INPUTS, OUTPUTS):
             raise ValueError(f"{path}: not exported by jaeger-marl export (no {METADATA_KEY!r} "
                              f"metadata, or inputs/outputs {names} instead of {(INPUTS, OUTPUTS)})")
-        self.metadata = json.loads(meta[METADATA_KEY])
+        try:
+            self.metadata = json.loads(meta[METADATA_KEY])
+            missing = sorted(set(REQUIRED_METADATA).difference(self.metadata))
+        except (json.JSONDecodeError, TypeError, AttributeError):
+            missing = list(REQUIRED_METADATA)
+        if missing:
+            raise ValueError(f"{path}: its {METADATA_KEY!r} metadata lacks {missing} (not written by "
+                             "jaeger-marl export, or changed since)")
         self.robot = self.metadata["robot"]
         self.joint_names = tuple(self.metadata["joint_names"])
         self.default_pose = np.asarray(self.metadata["default_pose"])

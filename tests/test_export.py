@@ -96,9 +96,57 @@ def test_the_torch_deployed_policy_refuses_what_onnx_refuses_and_keeps_its_memor
         deployed.act(upper, bad)
     with pytest.raises(ValueError, match=r"upper_obs: expected shape \(%d,\)" % widths["upper"]):
         deployed.act(upper[:-1], lower)
-    with pytest.raises(ValueError, match="lower_obs: .* not whole steps"):
-        deployed.act(upper, lower[:-1])
+    for short in (lower[:-1], lower[:0]):
+        with pytest.raises(ValueError, match=r"lower_obs: \d+ values are not a whole number \(>= 1\) of steps"):
+            deployed.act(upper, short)
     np.testing.assert_array_equal(deployed.act(upper.astype(np.float64).tolist(), lower.astype(np.float64)), first)
+
+
+def test_a_refused_onnx_step_keeps_its_memory_clean(dual):
+    """As the torch runtime's: the step after a refused one acts as the first step of an episode."""
+    _, _, widths, path, _ = dual
+    onnx_policy = OnnxPolicy(path, threads=np.int64(1))
+    upper, lower = np.zeros(widths["upper"], np.float32), np.ones(widths["lower"], np.float32)
+    first = onnx_policy.act(upper, lower).copy()
+    onnx_policy.reset()
+    bad = lower.copy()
+    bad[3] = np.inf
+    for refused in ((upper, bad), (upper[:-1], lower)):
+        with pytest.raises(ValueError):
+            onnx_policy.act(*refused)
+    np.testing.assert_array_equal(onnx_policy.act(upper, lower), first)
+
+
+def test_the_step_makes_its_tensors_on_its_networks_device():
+    """A CUDA run's networks: the joint order, the bounds and the initial memory follow them
+    (shown on torch's data-less "meta" device, which every build has)."""
+    _, env, policy, _ = trained_like()
+    for net in policy.nets.values():
+        net.to("meta")
+    step = policy.policy_step()
+    memory, valid = step.initial_memory(2)
+    assert {step.order.device.type, step.low.device.type, memory.device.type, valid.device.type} == {"meta"}
+    env.close()
+
+
+def test_a_failed_export_keeps_the_file_that_was_there_and_too_short_a_check_is_refused(tmp_path, monkeypatch):
+    class Straying(OnnxPolicy):
+        def run(self, *args):
+            actions, *memory = super().run(*args)
+            return actions + np.float32(1.0), *memory
+
+    _, env, policy, widths = trained_like()
+    robot = env.base_env.task.robot
+    old = tmp_path / "policy.onnx"
+    old.write_bytes(b"the robot's current policy")
+    with pytest.raises(ValueError, match="check_steps must be at least 2"):
+        export.export_onnx(policy.policy_step(), robot, widths["upper"], widths["lower"], old, check_steps=1)
+    monkeypatch.setattr(export, "OnnxPolicy", Straying)
+    with pytest.raises(RuntimeError, match="differ from torch"):
+        exported(policy, env, widths, old)
+    assert old.read_bytes() == b"the robot's current policy"
+    assert [p.name for p in tmp_path.iterdir()] == ["policy.onnx"]
+    env.close()
 
 
 def test_the_single_transformer_architecture_exports_too(tmp_path):
@@ -202,6 +250,12 @@ def test_bad_input_and_foreign_files_are_named(dual, tmp_path):
     onnx.save(foreign, tmp_path / "foreign.onnx")
     with pytest.raises(ValueError, match=r"inputs/outputs \(\('x',\), \('y',\)\)"):
         OnnxPolicy(tmp_path / "foreign.onnx")
+    ours = onnx.load(path)  # our graph, its metadata cut short or not JSON
+    for text, lacks in (('{"robot": "h1"}', r"\['action_scale', 'default_pose'"), ("not json", r"\['robot'")):
+        onnx.helper.set_model_props(ours, {"jaeger_marl": text})
+        onnx.save(ours, tmp_path / "cut.onnx")
+        with pytest.raises(ValueError, match=rf"cut\.onnx: its 'jaeger_marl' metadata lacks {lacks}"):
+            OnnxPolicy(tmp_path / "cut.onnx")
     memory = np.zeros((2, *onnx_policy.metadata["memory_shape"]), dtype=np.float32)
     with pytest.raises(ValueError, match=r"memory_valid: expected shape \(2, 15\)"):
         onnx_policy.run(np.zeros((2, widths["upper"])), np.zeros((2, widths["lower"])), memory,
