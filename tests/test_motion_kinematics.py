@@ -135,6 +135,14 @@ def test_stage1_maps_a_scaled_robot_onto_the_robot(name):
 def test_keypoint_table_checks():
     robot = get_robot("h1")
     kps = robot_keypoints(robot)
+    names = [k.name for k in kps]
+    swapped = list(kps)  # the knee before its parent, the hip: its row would be read unfilled
+    i, j = names.index("left_hip"), names.index("left_knee")
+    swapped[i], swapped[j] = swapped[j], swapped[i]
+    motion = HumanMotion("rest", 50.0, np.repeat(robot_rest_keypoints(robot, kps)[None], 2, axis=0),
+                         tuple(k.human for k in kps))
+    with pytest.raises(ValueError, match="must name a parent listed before it"):
+        fit_skeleton(robot, motion, tuple(swapped))
     no_toes = tuple(k.human for k in kps if not k.optional)
     assert [k.name for k in usable_keypoints(kps, no_toes, "x")] == [k.name for k in kps if not k.optional]
     with pytest.raises(ValueError, match=r"clip\.bvh.*L_Elbow"):

@@ -48,6 +48,15 @@ def test_partner_names_and_asymmetry_are_errors():
         joint_mirror(robot, tuple(kps))
 
 
+def test_a_joint_that_moves_no_keypoint_has_no_sign_to_find():
+    """Without the optional toes nothing shows H1-2's ankle roll: either sign would 'match', and
+    the mirror images of the training pairs would carry a wrong ankle-roll label."""
+    robot = get_robot("h1_2")
+    no_toes = tuple(k for k in robot_keypoints(robot) if not k.optional)
+    with pytest.raises(ValueError, match="joint 'left_ankle_roll_joint' moves none of the keypoints"):
+        joint_mirror(robot, no_toes)
+
+
 def test_asymmetric_joint_limits_are_an_error():
     robot = get_robot("h1")
 

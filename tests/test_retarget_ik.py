@@ -3,6 +3,8 @@ direct-copy baseline; the whole pipeline with curation."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -111,6 +113,9 @@ def test_pipeline_puts_feet_on_the_ground(squat_walk):
     np.testing.assert_allclose(np.linalg.norm(c.root_quat, axis=1), 1.0, atol=1e-9)
     library = build_library(robot, [clip, clip])
     assert library.names == (c.name, c.name + "~1")
+    named_like_a_copy = dataclasses.replace(clip, clip=dataclasses.replace(c, name=c.name + "~1"))
+    library = build_library(robot, [clip, clip, named_like_a_copy])  # "~1" is taken: no duplicate
+    assert library.names == (c.name, c.name + "~1", c.name + "~1~1")
     assert np.isfinite(library.yaw_rate).all()
 
 
@@ -173,6 +178,33 @@ def test_pipeline_reports_missing_joints(squat_walk):
         Retargeter(robot, DirectCopy(robot)).retarget(motion)
     with pytest.raises(ValueError, match="this Retargeter has no method"):  # stage 1 only
         Retargeter(robot, None).retarget(squat_walk)
+
+
+def test_direct_copy_follows_a_joint_axis_that_points_the_other_way(squat_walk):
+    """A knee about -y turns by minus the angle about +y: its copied angle comes out negated (its
+    limits read negated), every other joint as before."""
+    from jaeger_marl.motion.scaling import fit_skeleton
+
+    robot = get_robot("h1")
+    knee = robot.joint_names.index("left_knee")
+
+    def flipped_knee():
+        spec = robot.spec()
+        joint = spec.joint("left_knee")
+        low, high = joint.range
+        joint.axis, joint.range = [0.0, -1.0, 0.0], [-high, -low]
+        return spec
+
+    pose = robot.default_pose.copy()
+    pose[knee] *= -1
+    flipped = dataclasses.replace(robot, name="h1_flipped_knee", spec_factory=flipped_knee, default_pose=pose)
+    kps = robot_keypoints(robot)
+    targets = fit_skeleton(robot, squat_walk, kps).targets(squat_walk)
+    q, q_flipped = DirectCopy(robot).joint_angles(targets, kps), DirectCopy(flipped).joint_angles(targets, kps)
+    assert np.ptp(q[:, knee]) > 0.3  # the squat bends it
+    np.testing.assert_allclose(q_flipped[:, knee], -q[:, knee], atol=1e-9)
+    others = [j for j in range(robot.num_dof) if j != knee]
+    np.testing.assert_allclose(q_flipped[:, others], q[:, others], atol=1e-9)
 
 
 def test_library_derives_root_velocities():

@@ -26,8 +26,9 @@ _SEGMENTS = {"torso": ("pelvis", "chest"), "hip": ("pelvis", "thigh"), "knee": (
              "ankle": ("shank", "foot"), "shoulder": ("chest", "upper_arm"), "elbow": ("upper_arm", "forearm")}
 
 
-def joint_chains(robot: Robot) -> dict[tuple[str, str], list[tuple[int, str]]]:
-    """Robot joints grouped by (side, part), each as (column, axis letter) in chain order."""
+def joint_chains(robot: Robot) -> dict[tuple[str, str], list[tuple[int, str, float]]]:
+    """Robot joints grouped by (side, part), each as (column, axis letter, +1 or -1 for an axis
+    along or against it) in chain order."""
     model = robot.spec().compile()
     chains: dict[tuple[str, str], list[tuple[int, str]]] = {}
     for col, name in enumerate(robot.joint_names):
@@ -35,10 +36,11 @@ def joint_chains(robot: Robot) -> dict[tuple[str, str], list[tuple[int, str]]]:
         part = next((p for p in PARTS if p in name), None)
         if part is None:
             raise ValueError(f"robot {robot.name!r}: cannot tell which body part joint {name!r} moves")
-        axis = np.abs(model.jnt_axis[model.joint(name).id])
-        if axis.max() < 0.999:
+        axis = model.jnt_axis[model.joint(name).id]
+        k = int(np.abs(axis).argmax())
+        if abs(axis[k]) < 0.999:
             raise ValueError(f"robot {robot.name!r}: joint {name!r} axis {axis} is not a principal axis")
-        chains.setdefault((side, part), []).append((col, AXES[int(axis.argmax())]))
+        chains.setdefault((side, part), []).append((col, AXES[k], float(np.sign(axis[k]))))
     return chains
 
 
@@ -105,10 +107,12 @@ class DirectCopy:
             parent, child = _SEGMENTS[part]
             name = lambda seg: seg if seg in ("pelvis", "chest") else f"{side}_{seg}"
             local = np.swapaxes(frames[name(parent)], -1, -2) @ frames[name(child)]
-            letters = "".join(a for _, a in chain)
+            letters = "".join(a for _, a, _ in chain)
             order = letters + "".join(a for a in AXES if a not in letters)
-            cols = [c for c, _ in chain]
-            q[:, cols] = _chain_angles(order, local, lo[cols], hi[cols])
+            cols, sign = [c for c, _, _ in chain], np.array([s for _, _, s in chain])
+            # a joint about -y turns by minus the angle about +y, within its limits negated
+            low, high = np.where(sign > 0, lo[cols], -hi[cols]), np.where(sign > 0, hi[cols], -lo[cols])
+            q[:, cols] = sign * _chain_angles(order, local, low, high)
         return np.clip(q, lo, hi)
 
     def poses(self, targets: np.ndarray, keypoints: tuple[Keypoint, ...]) -> RobotPoses:

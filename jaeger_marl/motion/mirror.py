@@ -47,17 +47,22 @@ def joint_mirror(robot: Robot, keypoints: tuple[Keypoint, ...]) -> tuple[np.ndar
     """(partner, sign) with mirrored joint angles ``sign * q[partner]``.
 
     Each joint is turned by a small angle at the zero pose; the mirror image of the resulting
-    keypoints must be what turning its partner by +/- that angle gives. ValueError if neither
-    sign reproduces it (the robot or the keypoints are not mirror-symmetric), or if a joint's
-    limits are not its partner's mirrored (a mirrored pose could then leave them).
+    keypoints must be what turning its partner by +/- that angle gives. ValueError if a joint
+    moves no keypoint (its sign cannot be told), if neither sign reproduces it (the robot or the
+    keypoints are not mirror-symmetric), or if a joint's limits are not its partner's mirrored
+    (a mirrored pose could then leave them).
     """
     poser, n = MjPoser(robot), robot.num_dof
     partner = partner_index(robot.joint_names)
     at = lambda q: poser.keypoints(keypoints, np.zeros((1, 3)), UPRIGHT, q[None])[0]
-    sign = np.zeros(n)
+    sign, rest = np.zeros(n), at(np.zeros(n))
     for j in range(n):
         turned = np.zeros(n)
         turned[j] = _PROBE
+        if np.allclose(at(turned), rest, atol=1e-6):  # both signs would "match": none can be told
+            raise ValueError(f"{robot.name}: joint {robot.joint_names[j]!r} moves none of the keypoints "
+                             f"{[k.name for k in keypoints]}, so its mirror sign cannot be found; "
+                             "mirror with keypoints that it moves (e.g. the optional toes)")
         want = mirror_points(at(turned), keypoints)
         for s in (1.0, -1.0):
             probe = np.zeros(n)

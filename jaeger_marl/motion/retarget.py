@@ -128,12 +128,14 @@ def build_library(robot: Robot, clips: Sequence[RetargetedClip]) -> MotionLibrar
     """A :class:`MotionLibrary` of the retargeted clips (names made unique)."""
     if not clips:
         raise ValueError("no clip survived retargeting and filtering; nothing to write")
-    seen: dict[str, int] = {}
+    used: set[str] = set()
     renamed = []
     for rc in clips:
-        count = seen.get(rc.clip.name, 0)
-        seen[rc.clip.name] = count + 1
-        c = rc.clip
-        name = c.name if count == 0 else f"{c.name}~{count}"
+        c, count = rc.clip, 0
+        name = c.name
+        while name in used:  # a~1, a~2, ... past any name already taken, a given "a~1" too
+            count += 1
+            name = f"{c.name}~{count}"
+        used.add(name)
         renamed.append(Clip(name, c.fps, c.dof_pos, c.root_pos, c.root_quat))
     return MotionLibrary(robot.name, robot.joint_names, renamed)

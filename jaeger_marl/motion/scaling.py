@@ -64,7 +64,7 @@ def fit_skeleton(robot: Robot, motion: HumanMotion, keypoints: tuple[Keypoint, .
     """Stage 1 for one subject (one motion, or several of the same person concatenated)."""
     names = [kp.name for kp in keypoints]
     parent = [names.index(kp.parent) if kp.parent else -1 for kp in keypoints]
-    if parent[0] != -1 or any(p < 0 for p in parent[1:]):
+    if parent[0] != -1 or any(not 0 <= p < k for k, p in enumerate(parent) if k):
         raise ValueError("keypoints must start with the root (no parent) and every other keypoint "
                          "must name a parent listed before it")
     joints = tuple(dict.fromkeys(kp.human for kp in keypoints))
