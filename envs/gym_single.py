@@ -1,7 +1,7 @@
 """Gymnasium single-agent view: one action vector for the whole body (both agents' joints).
 
 For single-agent baselines (rsl_rl PPO, a whole-body transformer). The action is in the robot's
-joint order; the observation is the ``lower`` agent's history window (the longest one), and
+joint order; the observation is the ``lower`` agent's history window (15 steps by default), and
 ``info["state"]`` carries the critic state for asymmetric actor-critic.
 
 Importing this module registers the view with Gymnasium as ``jaeger_marl/HumanoidWbc-v0``, so

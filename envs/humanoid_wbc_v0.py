@@ -92,12 +92,19 @@ class HumanoidWbcParallelEnv(OneWorldEnv, ParallelEnv):
         self._seed_for_reset(seed)
         self.task.reset()
         self.agents = list(AGENTS)
+        if self.render_mode == "human":  # the viewer shows the start, as after every step
+            self.render()
         return self._observations(), self._infos()
 
     def step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        if actions.keys() != _AGENT_SET:
+        try:
+            keys = actions.keys()
+        except AttributeError:
+            raise ValueError(f"actions: expected a dict {{agent: action}} for {list(AGENTS)}, got "
+                             f"{type(actions).__name__}") from None
+        if keys != _AGENT_SET:
             unknown = sorted(actions.keys() - _AGENT_SET)
             if unknown:
                 raise ValueError(f"actions: unknown agent(s) {unknown}; agents are {list(AGENTS)}")

@@ -33,6 +33,7 @@ from jaeger_marl.task import TaskConfig, WbcTask
 
 GROUPS = ("upper", "lower")
 FLAGS = ("done", "terminated", "truncated")
+_NUMPY_FLOATS = (torch.float32, torch.float64)
 
 # TensorDict's public constructor checks every leaf's shape and device, about 30 µs for one of
 # our outputs. The leaves here are built to the specs (tests check them against check_env_specs)
@@ -175,10 +176,17 @@ class HumanoidWbcTorchEnv(EnvBase):
 
     def _reset(self, tensordict: Optional[TensorDictBase] = None, **kwargs) -> TensorDictBase:
         """All worlds, or those flagged by any of the reset keys given (the root's ``"_reset"``
-        or a group's: a world's agents live and reset together)."""
-        masks = [] if tensordict is None else [
-            mask.reshape(self.num_worlds, -1).any(-1) for mask in
-            (tensordict.get(key, None) for key in self.reset_keys) if mask is not None]
+        or a group's: a world's agents live and reset together). Each mask must have its done
+        flag's shape, checked before any world is reset."""
+        masks = []
+        for key in self.reset_keys if tensordict is not None else ():
+            mask = tensordict.get(key, None)
+            if mask is None:
+                continue
+            want = self.full_done_spec[key[:-1] + ("done",) if isinstance(key, tuple) else "done"].shape
+            if mask.shape != want:
+                raise ValueError(f"{key!r}: expected a mask of shape {tuple(want)}, got {tuple(mask.shape)}")
+            masks.append(mask.reshape(self.num_worlds, -1).any(-1))
         if not masks:
             self.task.reset()
         else:
@@ -190,7 +198,15 @@ class HumanoidWbcTorchEnv(EnvBase):
         return self._output(with_reward=True)
 
     def _advance(self, tensordict: TensorDictBase) -> None:
-        """Check both groups' actions and step the task with them."""
+        """Check both groups' actions and step the task with them. Every world steps: one physics
+        call advances them all, so a partial step (a ``"_step"`` mask with False entries, what
+        ``rollout(break_when_all_done=True)`` sends once some worlds are done) is refused."""
+        partial = tensordict.get("_step", None)
+        if partial is not None and not bool(partial.all()):
+            raise ValueError("'_step': every world of this env steps together, so a partial step cannot "
+                             "hold some of them; roll out with break_when_any_done=False (finished "
+                             "worlds reset and go on, as in TorchRL's collectors) or stop at the "
+                             "first done (break_when_any_done=True)")
         for g, joints, expected in self._action_layout:
             action = tensordict.get((g, "action"), None)
             if action is None:
@@ -198,6 +214,8 @@ class HumanoidWbcTorchEnv(EnvBase):
             if action.shape != expected:
                 raise ValueError(f"({g!r}, 'action'): expected shape {tuple(expected)}, "
                                  f"got {tuple(action.shape)}")
+            if action.dtype not in _NUMPY_FLOATS:  # bfloat16 and half have no numpy view
+                action = action.to(torch.float32)
             self._actions[:, joints] = action.reshape(self.num_worlds, -1).detach().cpu().numpy()
         try:
             self.task.step(self._actions)
@@ -213,8 +231,9 @@ class HumanoidWbcTorchEnv(EnvBase):
         return self.own_step_and_maybe_reset(tensordict)
 
     def has_own_step_and_reset(self, tensordict: TensorDictBase) -> bool:
-        """Whether :meth:`own_step_and_maybe_reset` serves this input: not a partial step
-        (``"_step"``) and no post-step hooks, which TorchRL's generic path handles."""
+        """Whether :meth:`own_step_and_maybe_reset` serves this input: no ``"_step"`` key and no
+        post-step hooks, which TorchRL's generic path handles (a partial step is refused there,
+        by :meth:`_advance`)."""
         return "_step" not in tensordict.keys() and self._post_step_mdp_hooks is None
 
     def own_step_and_maybe_reset(self, tensordict: TensorDictBase,

@@ -349,6 +349,7 @@ def test_infos_numeric_and_stable(make):
     ("numeric text", "lower", "'lower'.*not an array of numbers"),
     ("nan", "lower", "'lower'.*NaN"),
     ("inf", "upper", "'upper'.*inf"),
+    ("not a dict", None, r"actions: expected a dict \{agent: action\} .*got list"),
 ])
 def test_bad_actions_name_the_agent(make, problem, agent, match):
     env = make()
@@ -364,6 +365,8 @@ def test_bad_actions_name_the_agent(make, problem, agent, match):
         actions[agent] = np.full(actions[agent].shape, "x")
     elif problem == "numeric text":  # numpy would read it as numbers
         actions[agent] = ["0.5"] * actions[agent].size
+    elif problem == "not a dict":
+        actions = list(actions.values())
     else:
         actions[agent][2] = np.nan if problem == "nan" else np.inf
     with pytest.raises(ValueError, match=match):
@@ -398,15 +401,26 @@ def test_aec_bad_action_is_rejected_on_its_own_turn_and_the_episode_goes_on():
     clean.close()
 
 
-def test_step_after_close_is_a_clear_error():
+def test_step_or_reset_after_close_is_a_clear_error():
     env = humanoid_wbc_v0.parallel_env("h1")
     env.reset(seed=0)
     env.close()
     env.close()  # closing twice is fine
     for _ in range(2):  # refused before anything changes
-        with pytest.raises(RuntimeError, match="closed"):
+        with pytest.raises(RuntimeError, match="step\\(\\) on a closed simulator"):
             env.step(zero_actions(env))
         assert env.task.steps[0] == 0
+    with pytest.raises(RuntimeError, match="reset\\(\\) on a closed simulator"):
+        env.reset(seed=1)
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, "7", True])
+def test_a_seed_that_is_not_a_non_negative_integer_is_named(seed):
+    env = humanoid_wbc_v0.parallel_env("h1")
+    with pytest.raises(ValueError, match="seed must be a non-negative integer or None"):
+        env.reset(seed=seed)
+    env.reset(seed=np.int64(3))  # numpy integers are integers
+    env.close()
 
 
 def test_unknown_option_rejected():

@@ -494,6 +494,33 @@ def test_bad_actions_name_the_group():
     env.close()
 
 
+def test_partial_steps_misshapen_reset_masks_and_bf16_actions(envs):
+    """One physics call advances every world, so a "_step" mask that holds some back is refused
+    (all True passes); a reset mask must have its done flag's shape, checked before any world
+    resets; a bfloat16 action, which has no numpy view, acts as its float32 value."""
+    env = envs(num_worlds=4, seed=2)
+    td = env.rand_action(env.reset())
+    steps = env.task.steps.copy()
+    with pytest.raises(ValueError, match="'_step': every world of this env steps together"):
+        env.step(td.clone().set("_step", torch.tensor([True, False, True, True])))
+    np.testing.assert_array_equal(env.task.steps, steps)  # nothing stepped
+    env.step(td.clone().set("_step", torch.ones(4, dtype=torch.bool)))
+    np.testing.assert_array_equal(env.task.steps, steps + 1)
+    with pytest.raises(ValueError, match=r"'_reset': expected a mask of shape \(4, 1\), got \(4, 2\)"):
+        env.reset(TensorDict({"_reset": torch.ones(4, 2, dtype=torch.bool)}, batch_size=[4]))
+    with pytest.raises(ValueError, match=r"\('upper', '_reset'\): expected a mask of shape \(4, 1, 1\)"):
+        env.reset(TensorDict({("upper", "_reset"): torch.ones(4, 1, dtype=torch.bool)}, batch_size=[4]))
+    np.testing.assert_array_equal(env.task.steps, steps + 1)  # no world was reset
+    half = td.clone()
+    for g in ("upper", "lower"):
+        half.set((g, "action"), td[g, "action"].to(torch.bfloat16))
+    env.step(half)
+    expected = np.concatenate([td[g, "action"].to(torch.bfloat16).float().reshape(4, -1).numpy()
+                               for g in ("upper", "lower")], axis=1)
+    order = np.concatenate([env.groups["upper"], env.groups["lower"]])
+    np.testing.assert_array_equal(env._actions[:, order], expected)
+
+
 def test_reset_clears_reward_terms_and_reports_divergence(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MuJoCo logs the blow-up to MUJOCO_LOG.TXT in the working directory
     env = HumanoidWbcTorchEnv("h1", "root", num_worlds=2, seed=0)

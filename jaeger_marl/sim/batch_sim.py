@@ -203,6 +203,7 @@ class BatchSim:
         ``qpos``/``qvel`` optionally give the start state per reset world ([k, nq] / [k, nv]).
         Returns the indices of the worlds that were reset.
         """
+        self.check_open("reset()")
         ids = self._world if worlds is None else self.world_ids(worlds)
         k, m = len(ids), self.model
         if qpos is None:
@@ -316,10 +317,10 @@ class BatchSim:
     def _new_pool(self) -> mujoco.rollout.Rollout:
         return mujoco.rollout.Rollout(nthread=0 if self.nthread == 1 else self.nthread)
 
-    def check_open(self) -> None:
-        """A RuntimeError once :meth:`close` has run: a closed simulator cannot step."""
+    def check_open(self, call: str = "step()") -> None:
+        """A RuntimeError once :meth:`close` has run: a closed simulator cannot step or reset."""
         if self._pool is None:
-            raise RuntimeError("step() on a closed simulator (its env was closed)")
+            raise RuntimeError(f"{call} on a closed simulator (its env was closed)")
 
     def close(self) -> None:
         """Stop the thread pool (also happens when the object is collected)."""

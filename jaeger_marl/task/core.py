@@ -25,6 +25,7 @@ The per-step work after the physics runs in the compiled kernels of :mod:`.kerne
 from __future__ import annotations
 
 import functools
+import numbers
 from typing import Optional, Sequence
 
 import numpy as np
@@ -205,6 +206,8 @@ class WbcTask:
 
     def seed(self, seed: Optional[int]) -> None:
         """Reseed every random draw (commands, clips, randomisation, pushes) from one seed."""
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0):
+            raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
         self.rng = np.random.default_rng(seed)
         self.sim.rng = np.random.default_rng(self.rng.integers(2**63))
 
