@@ -57,7 +57,8 @@ class PolicyStep(nn.Module):
 
 class DeployedPolicy:
     """``step`` (``ActorCritic.policy_step()``) with its memory kept inside, for one robot whose
-    PD targets are ``default_pose + action_scale * action``."""
+    PD targets are ``default_pose + action_scale * action``. The memory lives on the step's device
+    as of the last :meth:`reset`: after moving ``step``, call :meth:`reset`."""
 
     def __init__(self, step: PolicyStep, default_pose: np.ndarray, action_scale: float):
         self.step = step.eval()

@@ -57,8 +57,8 @@ def export_onnx(step: PolicyStep, robot: Robot, upper_width: int, lower_width: i
     configuration (``TrainConfig.to_dict()``), stored so that the file can be evaluated like its
     checkpoint."""
     require_exporter()
-    if check_steps < 2:  # the random sequences restart their memory half-way through
-        raise ValueError(f"check_steps must be at least 2, got {check_steps}")
+    if check_steps < 4:  # memory restarts at step 0 and half-way: each half must carry it once
+        raise ValueError(f"check_steps must be at least 4, got {check_steps}")
     step = copy.deepcopy(step).cpu().eval()  # onnxruntime runs on the CPU; the caller's networks stay put
     # A batch of two, not one, traces the batch as a dimension: torch.export specialises size 1.
     memory, valid = step.initial_memory(2)

@@ -47,8 +47,7 @@ class HumanoidWbcGymEnv(OneWorldEnv, gymnasium.Env):
         return info
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
-        super().reset(seed=seed)
-        self._seed_for_reset(seed)
+        super().reset(seed=self._begin_reset(seed))  # Gymnasium's own check takes Python ints only
         self.task.reset()
         return self.task.world_window(self.task.config.lower_history, 0), self._info()
 

@@ -89,7 +89,7 @@ class HumanoidWbcParallelEnv(OneWorldEnv, ParallelEnv):
         return {AGENTS[0]: info, AGENTS[1]: info.copy()}
 
     def reset(self, seed: Optional[int] = None, options: Optional[dict] = None):
-        self._seed_for_reset(seed)
+        self._begin_reset(seed)
         self.task.reset()
         self.agents = list(AGENTS)
         if self.render_mode == "human":  # the viewer shows the start, as after every step

@@ -7,6 +7,8 @@ from typing import Optional
 
 import gymnasium
 
+from jaeger_marl.task.core import checked_seed
+
 
 class OneWorldEnv:
     """Mixed into an env that holds a one-world ``task`` and a ``render_mode``."""
@@ -14,13 +16,18 @@ class OneWorldEnv:
     _view = None  # a WorldRenderer or WorldViewer, made by the first render()
     _has_reset = False
 
-    def _seed_for_reset(self, seed: Optional[int]) -> None:
-        """Gymnasium's rule: a seed reseeds, and so does the first reset without one, from fresh
-        entropy. Vector envs copy an env by pickling before its first reset: without the second
-        part every copy would replay the same commands, clips and randomisation."""
+    def _begin_reset(self, seed: Optional[int]) -> Optional[int]:
+        """A reset's first part, returning the seed as a Python int (or None). A closed env and a
+        bad seed are refused before anything changes. Then Gymnasium's rule: a seed reseeds, and
+        so does the first reset without one, from fresh entropy. Vector envs copy an env by
+        pickling before its first reset: without the second part every copy would replay the
+        same commands, clips and randomisation."""
+        self.task.sim.check_open("reset()")
+        seed = checked_seed(seed)
         if seed is not None or not self._has_reset:
             self.task.seed(seed)
         self._has_reset = True
+        return seed
 
     def __getstate__(self) -> dict:
         """A copy without the renderer (an OpenGL context cannot be copied); ``render()`` makes a

@@ -139,8 +139,8 @@ def test_a_failed_export_keeps_the_file_that_was_there_and_too_short_a_check_is_
     robot = env.base_env.task.robot
     old = tmp_path / "policy.onnx"
     old.write_bytes(b"the robot's current policy")
-    with pytest.raises(ValueError, match="check_steps must be at least 2"):
-        export.export_onnx(policy.policy_step(), robot, widths["upper"], widths["lower"], old, check_steps=1)
+    with pytest.raises(ValueError, match="check_steps must be at least 4"):
+        export.export_onnx(policy.policy_step(), robot, widths["upper"], widths["lower"], old, check_steps=3)
     monkeypatch.setattr(export, "OnnxPolicy", Straying)
     with pytest.raises(RuntimeError, match="differ from torch"):
         exported(policy, env, widths, old)
@@ -291,7 +291,10 @@ def test_the_exported_file_acts_in_the_batched_env_as_the_training_modules(tmp_p
     from jaeger_marl.agents.policy import MEMORY, MEMORY_VALID
 
     cfg, one, policy, widths = trained_like("rl", "task.episode_length_s=0.3")
-    exported(policy, one, widths, tmp_path / "policy.onnx", config=cfg.to_dict())
+    assert cfg.run.device == "cpu"
+    stored = cfg.to_dict()
+    stored["run"]["device"] = "cuda"  # trained on a GPU: onnxruntime still runs on the CPU
+    exported(policy, one, widths, tmp_path / "policy.onnx", config=stored)
     one.close()
     actor = OnnxActor(tmp_path / "policy.onnx")
     assert actor.config.to_dict() == cfg.to_dict()

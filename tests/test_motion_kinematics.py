@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import mujoco
 import numpy as np
 import pytest
@@ -143,11 +145,13 @@ def test_keypoint_table_checks():
                          tuple(k.human for k in kps))
     with pytest.raises(ValueError, match="must name a parent listed before it"):
         fit_skeleton(robot, motion, tuple(swapped))
+    orphan = list(kps)
+    orphan[j] = replace(orphan[j], parent="left_thigh")
+    with pytest.raises(ValueError, match=r"parent\(s\) \['left_thigh'\] are not keypoints"):
+        fit_skeleton(robot, motion, tuple(orphan))
     no_toes = tuple(k.human for k in kps if not k.optional)
     assert [k.name for k in usable_keypoints(kps, no_toes, "x")] == [k.name for k in kps if not k.optional]
     with pytest.raises(ValueError, match=r"clip\.bvh.*L_Elbow"):
         usable_keypoints(kps, [n for n in no_toes if n != "L_Elbow"], "clip.bvh")
-    from dataclasses import replace
-
     with pytest.raises(ValueError, match="no keypoint table"):
         robot_keypoints(replace(robot, name="g1"))

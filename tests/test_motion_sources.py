@@ -228,10 +228,14 @@ def test_bvh_rotation_order_and_position_channels_below_the_root(tmp_path):
 
 
 def test_bvh_end_site_channels_and_doubly_mapped_joints_are_refused(tmp_path):
+    (tmp_path / "plain.bvh").write_text(BVH)
     end_channels = tmp_path / "end.bvh"
     end_channels.write_text(BVH.replace("OFFSET 0 -40 0\n      }", "OFFSET 0 -40 0\n        CHANNELS 1 Xrotation\n      }"))
     with pytest.raises(ValueError, match=r"end\.bvh: an End Site has CHANNELS"):
         load_bvh(end_channels)
+    no_channels = tmp_path / "none.bvh"  # CHANNELS 0 leaves the parent joint's channels alone
+    no_channels.write_text(BVH.replace("OFFSET 0 -40 0\n      }", "OFFSET 0 -40 0\n        CHANNELS 0\n      }"))
+    np.testing.assert_array_equal(load_bvh(no_channels).positions, load_bvh(tmp_path / "plain.bvh").positions)
     toes = tmp_path / "toes.bvh"  # LeftToeBase and LeftToe would both be L_Foot
     toes.write_text(BVH.replace("JOINT LeftUpLeg", "JOINT LeftToeBase\n  {\n    OFFSET 0 0 5\n    JOINT LeftToe\n"
                                 "    {\n      OFFSET 0 0 2\n      End Site\n      {\n        OFFSET 0 0 1\n"

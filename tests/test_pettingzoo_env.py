@@ -401,7 +401,7 @@ def test_aec_bad_action_is_rejected_on_its_own_turn_and_the_episode_goes_on():
     clean.close()
 
 
-def test_step_or_reset_after_close_is_a_clear_error():
+def test_step_after_close_is_a_clear_error():
     env = humanoid_wbc_v0.parallel_env("h1")
     env.reset(seed=0)
     env.close()
@@ -410,17 +410,6 @@ def test_step_or_reset_after_close_is_a_clear_error():
         with pytest.raises(RuntimeError, match="step\\(\\) on a closed simulator"):
             env.step(zero_actions(env))
         assert env.task.steps[0] == 0
-    with pytest.raises(RuntimeError, match="reset\\(\\) on a closed simulator"):
-        env.reset(seed=1)
-
-
-@pytest.mark.parametrize("seed", [-1, 1.5, "7", True])
-def test_a_seed_that_is_not_a_non_negative_integer_is_named(seed):
-    env = humanoid_wbc_v0.parallel_env("h1")
-    with pytest.raises(ValueError, match="seed must be a non-negative integer or None"):
-        env.reset(seed=seed)
-    env.reset(seed=np.int64(3))  # numpy integers are integers
-    env.close()
 
 
 def test_unknown_option_rejected():
@@ -460,6 +449,55 @@ def test_pickled_copy_continues_identically(make):
 
 
 ONE_WORLD_FRONT_ENDS = {"pettingzoo": humanoid_wbc_v0.parallel_env, "gymnasium": gym_single.HumanoidWbcGymEnv}
+
+
+def _reset_state(env) -> tuple:
+    t = env.task
+    return (t.rng.bit_generator.state, t.clip.copy(), t.clip_time.copy(), t.steps.copy(),
+            t.sim.qpos.copy(), env._has_reset)
+
+
+@pytest.mark.parametrize("front_end", ONE_WORLD_FRONT_ENDS)
+def test_reset_after_close_is_refused_with_nothing_changed(front_end):
+    env = ONE_WORLD_FRONT_ENDS[front_end]("h1", mode="pose")
+    env.reset(seed=0)
+    env.close()
+    before = _reset_state(env)
+    for seed in (None, 1):  # neither the seed nor the clip draw runs
+        with pytest.raises(RuntimeError, match="reset\\(\\) on a closed simulator"):
+            env.reset(seed=seed)
+        after = _reset_state(env)
+        assert after[0] == before[0] and after[5] == before[5]
+        for was, now in zip(before[1:5], after[1:5]):
+            np.testing.assert_array_equal(now, was)
+
+
+@pytest.mark.parametrize("front_end", ONE_WORLD_FRONT_ENDS)
+@pytest.mark.parametrize("seed", [-1, 1.5, "7", True])
+def test_a_seed_that_is_not_a_non_negative_integer_is_named(front_end, seed):
+    env = ONE_WORLD_FRONT_ENDS[front_end]("h1")
+    env.reset(seed=0)
+    before = env.task.rng.bit_generator.state
+    with pytest.raises(ValueError, match="seed must be a non-negative integer or None"):
+        env.reset(seed=seed)
+    assert env.task.rng.bit_generator.state == before  # refused before anything was reseeded
+    env.close()
+
+
+@pytest.mark.parametrize("front_end", ONE_WORLD_FRONT_ENDS)
+def test_a_numpy_integer_seed_is_that_integer(front_end):
+    envs = [ONE_WORLD_FRONT_ENDS[front_end]("h1", mode="pose") for _ in range(2)]
+    try:
+        for env, seed in zip(envs, (np.int64(3), 3)):
+            env.reset(seed=seed)
+        for a, b in zip(envs[0].task.rng.random(3), envs[1].task.rng.random(3)):
+            assert a == b
+        np.testing.assert_array_equal(envs[0].task.sim.qpos, envs[1].task.sim.qpos)
+        if front_end == "gymnasium":  # Gymnasium's own generator is seeded the same way too
+            assert envs[0].np_random.random() == envs[1].np_random.random()
+    finally:
+        for env in envs:
+            env.close()
 
 
 @pytest.mark.parametrize("front_end", ONE_WORLD_FRONT_ENDS)

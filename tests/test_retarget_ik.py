@@ -92,6 +92,7 @@ def test_smoothness_term_reduces_frame_to_frame_jitter():
                        ({"final_lr_fraction": float("nan")}, r"final_lr_fraction in \[0, 1\]")):
         with pytest.raises(ValueError, match=match):
             IKConfig(**bad)
+    assert IKConfig(final_lr_fraction=0.0).final_lr_fraction == 0.0  # a decay to zero is valid
 
 
 @pytest.fixture(scope="module")

@@ -30,7 +30,7 @@ def joint_chains(robot: Robot) -> dict[tuple[str, str], list[tuple[int, str, flo
     """Robot joints grouped by (side, part), each as (column, axis letter, +1 or -1 for an axis
     along or against it) in chain order."""
     model = robot.spec().compile()
-    chains: dict[tuple[str, str], list[tuple[int, str]]] = {}
+    chains: dict[tuple[str, str], list[tuple[int, str, float]]] = {}
     for col, name in enumerate(robot.joint_names):
         side = next((s for s in ("left", "right") if name.startswith(s)), "")
         part = next((p for p in PARTS if p in name), None)

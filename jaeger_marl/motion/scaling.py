@@ -63,6 +63,9 @@ def fit_skeleton(robot: Robot, motion: HumanMotion, keypoints: tuple[Keypoint, .
                  proportions: bool = True) -> SkeletonFit:
     """Stage 1 for one subject (one motion, or several of the same person concatenated)."""
     names = [kp.name for kp in keypoints]
+    unknown = sorted({kp.parent for kp in keypoints if kp.parent and kp.parent not in names})
+    if unknown:
+        raise ValueError(f"keypoints: parent(s) {unknown} are not keypoints; keypoints are {names}")
     parent = [names.index(kp.parent) if kp.parent else -1 for kp in keypoints]
     if parent[0] != -1 or any(not 0 <= p < k for k, p in enumerate(parent) if k):
         raise ValueError("keypoints must start with the root (no parent) and every other keypoint "

@@ -52,6 +52,16 @@ def _default_library(robot_name: str, num_clips: int) -> MotionLibrary:
     return procedural_library(get_robot(robot_name), num_clips)
 
 
+def checked_seed(seed) -> Optional[int]:
+    """``seed`` as a Python int (numpy integers included), or None; anything else is refused by
+    name, before a front-end's reset has changed anything."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+    return int(seed)
+
+
 class WbcTask:
     """JAEGER's task for N worlds: ``reset(worlds)``, ``step(actions)``, observation views."""
 
@@ -206,9 +216,7 @@ class WbcTask:
 
     def seed(self, seed: Optional[int]) -> None:
         """Reseed every random draw (commands, clips, randomisation, pushes) from one seed."""
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0):
-            raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
-        self.rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng(checked_seed(seed))
         self.sim.rng = np.random.default_rng(self.rng.integers(2**63))
 
     def state_dict(self) -> dict:
@@ -264,6 +272,7 @@ class WbcTask:
     def reset(self, worlds: Optional[Sequence[int] | np.ndarray] = None) -> np.ndarray:
         """Start new episodes in ``worlds`` (all by default); returns their indices."""
         # checked before any state changes: a rejected reset changes nothing
+        self.sim.check_open("reset()")
         ids = np.arange(self.num_worlds) if worlds is None else self.sim.world_ids(worlds)
         if ids.size == 0:
             return ids

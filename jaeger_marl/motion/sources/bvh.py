@@ -100,8 +100,10 @@ def _parse_hierarchy(tok: _Tokens) -> list[_Joint]:
                 raise ValueError(f"{tok.path}: CHANNELS must be a whole number of channels, got {n}")
             n = int(n)
             chans = [tok.next("channel name") for _ in range(n)]
-            if stack[-1] < 0 and n:
-                raise ValueError(f"{tok.path}: an End Site has CHANNELS (it carries no data)")
+            if stack[-1] < 0:  # an End Site: CHANNELS 0 is harmless, any channel is not
+                if n:
+                    raise ValueError(f"{tok.path}: an End Site has CHANNELS (it carries no data)")
+                continue
             joint = joints[stack[-1]]
             joint.channels, joint.first_column = chans, columns
             columns += n
