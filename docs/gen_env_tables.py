@@ -294,7 +294,9 @@ EXPRESSIONS = {
     "feet_contact_force": (f"Σ_{{feet}} max(‖F‖ / m g − {DEFAULTS.max_contact_force:g}, 0)²",
                            "paper ‖F_feet‖² would punish standing; legged_gym's threshold form, "
                            f"squared, in body weights (max_contact_force = {DEFAULTS.max_contact_force:g})"),
-    "stumble": ("1(any foot ‖F_xy‖ > 5 |F_z|)", ""),
+    "stumble": ("1(any foot ‖F_xy‖ > 5 |F_z|)",
+                "the paper's row, legged_gym's term for vertical obstacles. Friction ≤ 1.1 on these terrains keeps a foot's "
+                "‖F_xy‖ near |F_z| (largest ratio seen 1.10, rough terrain), so it stays 0 here"),
     "orientation": ("‖g_xy‖² of the projected gravity",
                     "paper row mixes foot forces and root z (ambiguous); legged_gym's orientation term"),
     "alive": ("1 while not terminated", "not in the paper; off (weight 0) unless overridden"),
@@ -371,7 +373,7 @@ CONFIG_TEXT = {
     "gait_period": "root mode: gait clock period (s)",
     "stance_fraction": "root mode: fraction of the period a foot is in stance",
     "swing_height": "root mode: peak of the swing-foot height target (m)",
-    "amplitude_scale": "reference = default + scale · (clip − default), in [0, 2]",
+    "amplitude_scale": "reference = default + scale · (clip − default), in [0, 1]",
     "hold_upper_default": "upper reference = default pose and `upper` actions forced to 0",
     "motion_library": "path of a `MotionLibrary` .npz; `None` = procedural clips",
     "procedural_clips": "number of procedural clips when `motion_library` is `None`",

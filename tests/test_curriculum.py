@@ -45,7 +45,7 @@ def test_stage_lists_are_checked():
 @pytest.mark.parametrize("settings, message", [
     (("curriculum.base_fraction=0.8", "curriculum.init_fraction=0.4"), "sum to at most 1"),
     # read only when init begins, after the whole base budget
-    (("curriculum.init_amplitude=3.0",), r"curriculum.init_amplitude: amplitude_scale must be in \[0, 2\]"),
+    (("curriculum.init_amplitude=1.5",), r"curriculum.init_amplitude: amplitude_scale must be in \[0, 1\]"),
     (("curriculum.kl_coeff=-1",), "curriculum.kl_coeff must be >= 0"),
 ])
 def test_bad_curriculum_settings_fail_before_the_run_directory_exists(tmp_path, settings, message):

@@ -499,9 +499,9 @@ def test_amplitude_scale_halves_the_reference_deviation(tasks, mode):
     assert np.abs(dev_full).max() > 0.05
 
 
-@pytest.mark.parametrize("bad", [-0.1, 2.5])
+@pytest.mark.parametrize("bad", [-0.1, 1.5])
 def test_amplitude_scale_range_checked(bad):
-    with pytest.raises(ValueError, match="amplitude_scale"):
+    with pytest.raises(ValueError, match=r"amplitude_scale must be in \[0, 1\]"):
         TaskConfig(amplitude_scale=bad)
 
 

@@ -137,8 +137,11 @@ class TaskConfig:
 
 
 def check_amplitude_scale(value: float) -> None:
-    if not 0.0 <= value <= 2.0:
-        raise ValueError(f"amplitude_scale must be in [0, 2], got {value}")
+    """Between the default pose (0) and the clip (1): beyond 1 the references and pose-mode start
+    poses leave the joint range (H1's default library at 2: by up to 0.70 rad) and squats sink
+    below the fall height."""
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"amplitude_scale must be in [0, 1], got {value}")
 
 
 def resolve_randomization(value) -> Randomization:
