@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -35,6 +36,15 @@ class NpzFields:
             return tuple(v.decode() if isinstance(v, bytes) else v for v in array.reshape(-1).tolist())
         except UnicodeDecodeError as exc:
             raise ValueError(f"{self._path}: {field} is not UTF-8 text ({exc})") from None
+
+    def frame_rate(self, field: str) -> float:
+        """A field holding one frame rate: a single finite real number > 0 (not complex or text)."""
+        array = self[field]
+        rate = float(array.reshape(-1)[0]) if array.size == 1 and array.dtype.kind in "iuf" else math.nan
+        if not 0 < rate < math.inf:  # NaN fails too
+            raise ValueError(f"{self._path}: field {field!r} must be one real number (frames per second: "
+                             f"one finite number > 0), got {array.reshape(-1)[:4].tolist()} ({array.dtype})")
+        return rate
 
     def name(self, field: str) -> str:
         """A text field holding exactly one name (a 0-d or one-element array)."""

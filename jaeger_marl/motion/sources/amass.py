@@ -26,10 +26,11 @@ _POSE_WIDTH = {"smplh": 156, "smplx": 165}
 CHUNK = 1024  # frames per body-model forward pass
 
 
-def _field(data, path: Path, *names: str) -> np.ndarray:
+def _field_name(data, path: Path, *names: str) -> str:
+    """The first of ``names`` the file holds (files spell some fields two ways)."""
     for name in names:
         if name in data.files:
-            return data[name]
+            return name
     raise ValueError(f"{path}: missing field {' or '.join(repr(n) for n in names)} (has {data.files})")
 
 
@@ -51,16 +52,12 @@ def load_amass(path: str | Path, model_dir: str | Path, gender: str | None = Non
     """Global positions of the 22 body joints from an AMASS parameter file, through the body
     model of ``gender`` (``neutral`` / ``male`` / ``female``; default: the file's own)."""
     path = Path(path)
-    with open_npz(path, "AMASS file") as data:
-        poses = _field(data, path, "poses").astype(np.float64)
-        trans = _field(data, path, "trans").astype(np.float64)
-        betas = _field(data, path, "betas").astype(np.float64).reshape(-1)
-        rate = np.asarray(_field(data, path, "mocap_framerate", "mocap_frame_rate"))
+    with open_npz(path, "file of AMASS parameters", ("poses", "trans", "betas")) as data:
+        poses = data["poses"].astype(np.float64)
+        trans = data["trans"].astype(np.float64)
+        betas = data["betas"].astype(np.float64).reshape(-1)
+        fps = data.frame_rate(_field_name(data, path, "mocap_framerate", "mocap_frame_rate"))
         file_gender = data.name("gender") if "gender" in data.files else "neutral"  # str or bytes
-    if rate.size != 1 or rate.dtype.kind not in "iuf" or not 0 < float(rate.reshape(-1)[0]) < np.inf:
-        raise ValueError(f"{path}: field 'mocap_framerate' (or 'mocap_frame_rate') must be one finite "
-                         f"number > 0 (frames per second), got {rate.reshape(-1)[:4].tolist()} ({rate.dtype})")
-    fps = float(rate.reshape(-1)[0])
     model_type = next((k for k, w in _POSE_WIDTH.items() if poses.ndim == 2 and poses.shape[1] == w), None)
     if model_type is None:
         raise ValueError(f"{path}: field 'poses' has shape {poses.shape}, expected (T, 156) SMPL-H "

@@ -21,14 +21,11 @@ FIELDS = ("positions", "fps", "joint_names")
 def load_joint_npz(path: str | Path, mapping: Mapping[str, str] | None = None) -> HumanMotion:
     path = Path(path)
     with open_npz(path, "joint-position file", FIELDS) as data:
-        positions, fps = data["positions"], data["fps"]
+        positions, fps = data["positions"], data.frame_rate("fps")
         joint_names = list(data.names("joint_names", ndim=1))  # str or bytes
     if not (np.issubdtype(positions.dtype, np.floating) or np.issubdtype(positions.dtype, np.integer)):
         raise ValueError(f"{path}: field 'positions' must be real numbers, got dtype {positions.dtype}")
-    if np.size(fps) != 1 or np.asarray(fps).dtype.kind not in "iuf":  # not complex, text or objects
-        raise ValueError(f"{path}: field 'fps' must be one real number, got {fps!r}")
-    return canonical_motion(path.stem, float(np.reshape(fps, -1)[0]), positions, joint_names, str(path),
-                            mapping)
+    return canonical_motion(path.stem, fps, positions, joint_names, str(path), mapping)
 
 
 def save_joint_npz(motion: HumanMotion, path: str | Path) -> None:
