@@ -295,8 +295,9 @@ EXPRESSIONS = {
                            "paper ‖F_feet‖² would punish standing; legged_gym's threshold form, "
                            f"squared, in body weights (max_contact_force = {DEFAULTS.max_contact_force:g})"),
     "stumble": ("1(any foot ‖F_xy‖ > 5 |F_z|)",
-                "the paper's row, legged_gym's term for vertical obstacles. Friction ≤ 1.1 on these terrains keeps a foot's "
-                "‖F_xy‖ near |F_z| (largest ratio seen 1.10, rough terrain), so it stays 0 here"),
+                "the paper's row, legged_gym's term for vertical obstacles. Friction ≤ "
+                f"{Randomization().friction[1]:g} on these terrains keeps a foot's ‖F_xy‖ near |F_z| "
+                "(largest ratio seen 1.10, rough terrain), so it stays 0 here"),
     "orientation": ("‖g_xy‖² of the projected gravity",
                     "paper row mixes foot forces and root z (ambiguous); legged_gym's orientation term"),
     "alive": ("1 while not terminated", "not in the paper; off (weight 0) unless overridden"),
