@@ -10,6 +10,7 @@ import pytest
 
 from jaeger_marl.robots import get_robot
 from jaeger_marl.sim import BatchSim, Randomization
+from terrain_rays import ground_below
 
 OFF = Randomization.off()
 DEFAULT = Randomization()
@@ -590,21 +591,12 @@ def test_the_ground_under_the_soles_is_the_heightfield_surface_mujoco_collides_w
     from jaeger_marl.sim.scene import ground_grid
 
     sim = sims(n=3, terrain="rough")
-    model, data = sim.model, mujoco.MjData(sim.model)
-    data.qpos[2] = -10.0  # the robot out of the rays' way
-    mujoco.mj_forward(model, data)
-    ground, hit = model.geom("ground").id, np.zeros(1, np.int32)
-
-    def ray(x: float, y: float) -> float:
-        distance = mujoco.mj_ray(model, data, np.array([x, y, 1.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, hit)
-        assert hit[0] == ground
-        return 1.0 - distance
-
-    grid = ground_grid(model)
-    rng = np.random.default_rng(4)
-    for x, y in rng.uniform(-24.99, 24.99, (200, 2)):
-        assert ground_height(*grid, x, y) == pytest.approx(ray(x, y), abs=1e-9)
-    assert ground_height(*grid, 30.0, -3.0) == pytest.approx(ray(24.999999, -3.0), abs=1e-6)  # the edge's
+    grid = ground_grid(sim.model)
+    points = np.random.default_rng(4).uniform(-24.99, 24.99, (200, 2))
+    np.testing.assert_allclose([ground_height(*grid, x, y) for x, y in points], ground_below(sim.model, points),
+                               rtol=0, atol=1e-9)
+    edge = ground_below(sim.model, np.array([24.999999, -3.0]))
+    assert ground_height(*grid, 30.0, -3.0) == pytest.approx(edge, abs=1e-6)  # the edge's
     assert np.isnan(ground_height(*grid, np.nan, 0.0))
     qpos = np.tile(sim.default_qpos(), (3, 1))
     qpos[:, :2] = [[3.0, 2.0], [-4.5, 7.25], [10.0, -6.0]]  # standing on the bumps
@@ -612,8 +604,7 @@ def test_the_ground_under_the_soles_is_the_heightfield_surface_mujoco_collides_w
     sim.reset(qpos=qpos)
     for _ in range(10):
         sim.step(default_targets(sim))
-    expected = [[ray(*sim.foot_pos[w, f, :2]) for f in range(2)] for w in range(3)]
-    np.testing.assert_allclose(sim.foot_ground, expected, atol=1e-9)
+    np.testing.assert_allclose(sim.foot_ground, ground_below(sim.model, sim.foot_pos), rtol=0, atol=1e-9)
     assert np.ptp(sim.foot_ground) > 0.005
     flat = sims(n=1)
     flat.step(default_targets(flat))

@@ -14,6 +14,7 @@ from jaeger_marl.robots import get_robot
 from jaeger_marl.sim import Randomization
 from jaeger_marl.task import MotionLibrary, TaskConfig, WbcTask, kernels, procedural_library
 from jaeger_marl.task.rewards import REWARD_TERMS
+from terrain_rays import ground_below
 
 WEIGHTS = {term.name: term.weight for term in REWARD_TERMS}
 OBS_DIM = {"h1": 87, "h1_2": 95}
@@ -343,19 +344,6 @@ def test_reward_is_the_sum_of_its_terms(tasks, mode):
     assert task.reward_terms["upper_dof_pos"].max() <= WEIGHTS["upper_dof_pos"] * task.dt
 
 
-def ground_below(sim, points: np.ndarray) -> np.ndarray:
-    """[..., 3] points -> [...] the height of the scene's ground under each, by MuJoCo's rays
-    (with the robot moved out of their way): independent of BatchSim's own ground reading."""
-    data = mujoco.MjData(sim.model)
-    data.qpos[2] = -10.0
-    mujoco.mj_forward(sim.model, data)
-    hit, flat = np.zeros(1, np.int32), points.reshape(-1, 3)
-    down = np.array([0.0, 0.0, -1.0])
-    heights = [1.0 - mujoco.mj_ray(sim.model, data, np.array([x, y, 1.0]), down, None, 1, -1, hit)
-               for x, y, _ in flat]
-    return np.array(heights).reshape(points.shape[:-1])
-
-
 def documented_terms(task: WbcTask) -> dict[str, np.ndarray]:
     """Every term as rewards.py's docstring states it (before weight x dt), in numpy from the
     task's and the simulator's arrays: an oracle for the compiled kernel."""
@@ -369,7 +357,7 @@ def documented_terms(task: WbcTask) -> dict[str, np.ndarray]:
     return {
         "upper_dof_pos": tracking(up), "lower_dof_pos": tracking(lo),
         "feet_height": np.exp(-10 * np.abs(task.ref_feet_height - (sim.foot_pos[:, :, 2] - ground_below(
-            sim, sim.foot_pos)))).mean(axis=1),
+            sim.model, sim.foot_pos)))).mean(axis=1),
         "linear_velocity": np.exp(-4 * np.linalg.norm(task.command[:, :2] - task.base_lin_vel_heading,
                                                       axis=1)),
         "angular_velocity": np.exp(-4 * np.abs(task.command[:, 2] - sim.base_ang_vel[:, 2])),
