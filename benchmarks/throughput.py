@@ -10,7 +10,10 @@ Every measurement is a *row kind*: a named function that takes a :class:`Setup` 
 N worlds, threads, randomisation, with its BatchSim already built) and returns a :class:`Stepper`.
 To add a row, write such a function and append it to ``ROW_KINDS`` (``worlds=`` limits it to some
 N). The env front-ends (TorchRL at N = 64, 256; PettingZoo and the MaMuJoCo peer at N = 1) are
-row kinds too, compared with the BatchSim row of the same cell.
+row kinds too. Ours are compared with BatchSim replaying their own episodes in the same cell (the
+``BatchSim in the env's episodes`` row): the BatchSim row's episodes (random targets, restarts at
+half height) are cheaper physics, so against it an env's overhead would include physics it does
+not add.
 
     python benchmarks/throughput.py --robot all
 """
@@ -47,6 +50,11 @@ FALL_FRACTION = 0.5  # a world is fallen when its base is below this fraction of
 # The idle-gap row's busy-wait per N: about the env rows' own work per step on the development
 # machines (PettingZoo at N = 1: 26-55 µs; TorchRL at N = 64: 0.9-1.3 ms).
 IDLE_GAP_S = {1: 50e-6, 64: 1e-3}
+ENV_EPISODES = "BatchSim in the env's episodes"  # the env rows' baseline row
+ENV_EPISODE_WORLD_STEPS = 20_000  # world steps recorded past the warm-up: about 300 episodes
+ENV_EPISODE_MIN_STEPS = 200
+ENV_EPISODE_CHECK_EVERY = 25  # steps between the states a replay is checked against (a reset
+# puts a world back in its start state, so a divergence shows only until the world's next reset)
 
 
 # ------------------------------------------------------------------------------------ cells
@@ -93,6 +101,7 @@ class RowKind:
     build: Callable[[Setup], Stepper]
     what: str  # one line for the results file: what exactly is timed
     worlds: Optional[tuple[int, ...]] = None  # the N it applies to (None: every N)
+    physics_of: str = "BatchSim"  # the row that runs this row's physics alone: its baseline
 
     def applies(self, cell: "Cell") -> bool:
         return self.worlds is None or cell.worlds in self.worlds
@@ -317,6 +326,86 @@ def task_options(setup: Setup) -> dict:
     return {"randomization": "paper" if c.randomize else "off", "nthread": c.threads}
 
 
+@dataclass
+class EnvEpisodes:
+    """The physics of the env rows' episodes, to replay without the env: the PD targets that a
+    ``WbcTask`` of the cell issued for the cell's actions, the worlds it reset after each step,
+    and the simulator's snapshots to replay them from, with states to check the replay against."""
+
+    start: dict  # the task's BatchSim.state_dict() before the first step
+    targets: np.ndarray  # [steps, N, dof] PD targets of each step, rad
+    resets: list[np.ndarray]  # the worlds reset after each step
+    rejoin: int  # a replay at the end goes on from this step (the end of the warm-up)
+    rejoin_from: dict  # BatchSim.state_dict() before step ``rejoin``
+    states: dict[int, np.ndarray]  # steps done -> the physics state then (every few steps)
+
+
+def record_env_episodes(setup: Setup) -> EnvEpisodes:
+    """Step a ``WbcTask`` as the env rows do: root mode, the cell's options, seeded with the
+    cell's seed, the action bank in float32 (what the rows send), finished worlds reset after each
+    step. ``ENV_EPISODE_WORLD_STEPS`` world steps past the warm-up, at least
+    ``ENV_EPISODE_MIN_STEPS`` steps: a few hundred episodes, cycled by the replay."""
+    from jaeger_marl.task import TaskConfig, WbcTask
+
+    c = setup.cell
+    rejoin = warmup_steps(setup.sim)
+    steps = rejoin + max(ENV_EPISODE_MIN_STEPS, ENV_EPISODE_WORLD_STEPS // c.worlds)
+    task = WbcTask(c.robot, c.worlds, TaskConfig.from_kwargs(mode="root", **task_options(setup)),
+                   seed=setup.seed)
+    actions = action_bank(setup).astype(np.float32)
+    targets = np.empty((steps, *task.sim.targets.shape))
+    resets, states, start = [], {}, task.sim.state_dict()
+    try:
+        for k in range(steps):
+            if k == rejoin:
+                rejoin_from = task.sim.state_dict()
+            task.step(actions[k % TARGET_BANK])
+            targets[k] = task.sim.targets
+            resets.append(task.reset(np.flatnonzero(task.terminated | task.truncated)))
+            if (k + 1) % ENV_EPISODE_CHECK_EVERY == 0 or k + 1 in (rejoin, steps):
+                states[k + 1] = task.sim.physics_state.copy()
+        return EnvEpisodes(start, targets, resets, rejoin, rejoin_from, states)
+    finally:
+        task.close()
+
+
+def batchsim_env_episodes(setup: Setup, episodes: Optional[EnvEpisodes] = None) -> Stepper:
+    """``BatchSim.step`` replaying the env rows' episodes (:func:`record_env_episodes`) on a
+    BatchSim of its own: their physics with none of the env's work, the baseline of their
+    targets. At the end of the recording it goes on from the end of the warm-up. It raises if the
+    replay leaves the recorded states (checked every ``ENV_EPISODE_CHECK_EVERY`` steps)."""
+    episodes = episodes or record_env_episodes(setup)
+    sim = cell_sim(setup.cell, setup.seed)
+    sim.load_state_dict(episodes.start)
+    sim_steps = CallTimer(sim, "step")
+    count = {"next": 0, "steps": 0, "resets": 0, "passes": 0}
+
+    def step() -> int:
+        k = count["next"]
+        sim.step(episodes.targets[k])
+        if episodes.resets[k].size:
+            sim.reset(episodes.resets[k])
+            count["resets"] += episodes.resets[k].size
+        count["steps"] += 1
+        k += 1
+        expected = episodes.states.get(k)
+        if expected is not None and not np.array_equal(sim.physics_state, expected):
+            raise RuntimeError(f"the replay of the env's episodes left the recording at step {k}")
+        if k == len(episodes.targets):
+            sim.load_state_dict(episodes.rejoin_from)
+            k, count["passes"] = episodes.rejoin, count["passes"] + 1
+        count["next"] = k
+        return sim.num_worlds
+
+    def notes() -> str:
+        return (f"{resets_note(sim, count)}; mean {sim_steps.mean_us():.0f} µs per BatchSim.step; "
+                f"{len(episodes.targets)} recorded steps, {count['passes']} full passes, in the recorded "
+                f"states (checked every {ENV_EPISODE_CHECK_EVERY} steps)")
+
+    return Stepper(step=step, notes=notes, close=sim.close, warmup_calls=episodes.rejoin,
+                   timing_starts=sim_steps.restart, sim_step_us=sim_steps.mean_us)
+
+
 def torchrl_env_step(setup: Setup, transformed: bool = False) -> Stepper:
     """The native batched TorchRL env: set both groups' actions, ``step_and_maybe_reset``;
     ``transformed``: inside a ``TransformedEnv`` with no transform (TorchRL's generic path)."""
@@ -428,17 +517,27 @@ ROW_KINDS: list[RowKind] = [
             "world's state set back to standing in numpy, no other work; BatchSim's physics "
             "regime without BatchSim, so BatchSim / this = BatchSim's own overhead, and this / "
             "rollout per step = the extra physics cost of random targets and falls"),
+    RowKind(ENV_EPISODES, batchsim_env_episodes,
+            "`BatchSim.step` replaying the env rows' episodes: the PD targets and resets that a "
+            "`WbcTask` of the cell (root mode, the same options, seed and actions) issued, "
+            "recorded before timing, on a BatchSim of its own started from the task's snapshot. "
+            "The physics of the env rows with none of their work, so their targets are measured "
+            "against it; the replay is checked to reproduce the recorded states exactly",
+            worlds=(1, 64, 256)),
     RowKind("TorchRL env", torchrl_env_step,
             "`HumanoidWbcTorchEnv` (root mode, same robot, N, threads, randomisation): actions from "
             "the same random targets, `step_and_maybe_reset` (observations, rewards, partial "
-            "resets, tensordicts); compare with the BatchSim row of the cell", worlds=(64, 256)),
+            "resets, tensordicts); compare with the `BatchSim in the env's episodes` row of the cell",
+            worlds=(64, 256),
+            physics_of=ENV_EPISODES),
     RowKind("TorchRL env in a TransformedEnv", lambda setup: torchrl_env_step(setup, transformed=True),
             "the TorchRL env row's env inside `TransformedEnv(env)` (no transform): the wrapper runs "
             "TorchRL's generic `step_and_maybe_reset` (a masked merge of every leaf at partial "
-            "resets), not the env's own", worlds=(64,)),
+            "resets), not the env's own", worlds=(64,), physics_of=ENV_EPISODES),
     RowKind("PettingZoo env", pettingzoo_env_step,
             "`humanoid_wbc_v0.parallel_env` (root mode, one world): an action dict per step, "
-            "`reset()` when the episode ends; compare with the BatchSim row at N = 1", worlds=(1,)),
+            "`reset()` when the episode ends; compare with the `BatchSim in the env's episodes` row",
+            worlds=(1,), physics_of=ENV_EPISODES),
     RowKind("MaMuJoCo Humanoid 9|8 (peer)", mamujoco_peer_step,
             "Gymnasium-Robotics `mamujoco_v1.parallel_env(\"Humanoid\", \"9|8\")`, random actions, "
             "reset when done; a different model (Gymnasium Humanoid-v5, frame_skip 5), a reference "
@@ -555,38 +654,52 @@ def table(rows: list[Row]) -> list[str]:
 
 
 def front_end_verdicts(rows: list[Row]) -> list[str]:
-    """Env front-ends against BatchSim in the same cell: TorchRL env >= 0.8 of BatchSim at N=64;
-    the PettingZoo env's overhead over one world's BatchSim step <= 30%."""
-    batchsim = {r.cell: r.rate for r in rows if r.kind == "BatchSim"}
+    """Env front-ends against BatchSim stepping their own episodes (the env's episodes row, or
+    the BatchSim row where that was not run), and against the BatchSim row's episodes: TorchRL
+    env >= 0.8 at N=64; the PettingZoo env's overhead over one world's BatchSim step <= 30%."""
+    by_kind = {(r.cell, r.kind): r for r in rows}
     out = []
     for r in rows:
-        if r.cell not in batchsim or r.cell.randomize:
+        if r.kind not in ("TorchRL env", "PettingZoo env") or r.cell.randomize:
             continue
-        ratio = r.rate / batchsim[r.cell]
+        bare = by_kind.get((r.cell, "BatchSim"))
+        same = by_kind.get((r.cell, ENV_EPISODES), bare)
+        if same is None:
+            continue
         where = f"N={r.cell.worlds}, {r.cell.threads} thread{'s' * (r.cell.threads > 1)}"
+        against = "in the same episodes" if same.kind == ENV_EPISODES else "in the BatchSim row"
+        ratio, other = r.rate / same.rate, (r.rate / bare.rate if bare and bare is not same else None)
         if r.kind == "TorchRL env":
-            target = " (target >= 0.8 at N=64: " + ("met)" if ratio >= 0.8 else "NOT met)") \
-                if r.cell.worlds == 64 else ""
-            out.append(f"- {r.cell.robot}: TorchRL env / BatchSim at {where} = {ratio:.2f}{target}")
-        elif r.kind == "PettingZoo env":
+            target = (" (target >= 0.8 at N=64: " + ("met)" if ratio >= 0.8 else "NOT met)")
+                      if r.cell.worlds == 64 else "")
+            also = "" if other is None else f"; {other:.2f} against the BatchSim row"
+            out.append(f"- {r.cell.robot}: TorchRL env / BatchSim {against} at {where} = "
+                       f"{ratio:.2f}{target}{also}")
+        else:
             overhead = 1.0 / ratio - 1.0
+            also = "" if other is None else f"; {1.0 / other - 1.0:.0%} over the BatchSim row's"
             out.append(f"- {r.cell.robot}: PettingZoo env at {where}: {overhead:.0%} overhead over "
-                       f"BatchSim's step (target <= 30%: {'met' if overhead <= 0.3 else 'NOT met'})")
+                       f"BatchSim's step {against} (target <= 30%: "
+                       f"{'met' if overhead <= 0.3 else 'NOT met'}){also}")
     return out
 
 
 def physics_slowdowns(rows: list[Row]) -> list[str]:
-    """How much slower BatchSim.step ran inside the idle-gap and env rows than in the BatchSim
-    row of the same cell: the part of an env's overhead that is the host's, not the env's code."""
-    bare = {r.cell: r.sim_step_us for r in rows if r.kind == "BatchSim" and r.sim_step_us}
+    """How much slower BatchSim.step ran in each row than in the row that runs its physics alone
+    (``RowKind.physics_of``), in the same cell: for the env and idle-gap rows the part of their
+    overhead that is the host's (work between steps evicts the physics from the caches), for the
+    env's episodes row the price of the env's episodes over the BatchSim row's."""
+    by_kind = {(r.cell, r.kind): r for r in rows}
+    physics_of = {k.name: k.physics_of for k in ROW_KINDS}
     out = []
     for r in rows:
-        if r.kind == "BatchSim" or r.sim_step_us is None or r.cell not in bare:
+        base = by_kind.get((r.cell, physics_of.get(r.kind, "BatchSim")))
+        if r.kind == "BatchSim" or r.sim_step_us is None or base is None or not base.sim_step_us:
             continue
         c = r.cell
         where = f"N={c.worlds}, {c.threads} thread{'s' * (c.threads > 1)}" + (", paper" * c.randomize)
         out.append(f"- {c.robot}, {where}: BatchSim.step in the {r.kind} row {r.sim_step_us:,.0f} µs, "
-                   f"in the BatchSim row {bare[c]:,.0f} µs ({r.sim_step_us / bare[c] - 1:+.0%})")
+                   f"in the {base.kind} row {base.sim_step_us:,.0f} µs ({r.sim_step_us / base.sim_step_us - 1:+.0%})")
     return out
 
 
@@ -711,7 +824,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         print("\n".join(summary))
     slowdowns = physics_slowdowns(all_rows)
     if slowdowns:
-        lines += ["## The physics step outside the BatchSim row", "", *slowdowns, ""]
+        lines += ["## The physics step in each row against its baseline row", "", *slowdowns, ""]
         print("\n".join(slowdowns))
     with atomic_write(args.out) as f:
         f.write("\n".join(lines).encode())
