@@ -628,7 +628,7 @@ def header(args: argparse.Namespace, command: str) -> list[str]:
         f"row except the one marked `paper`: `Randomization()` at N={RANDOMIZED_CELL[0]}, "
         f"{RANDOMIZED_CELL[1]} threads (its limit uses the same randomised per-world models).",
         f"- each number: the best of {args.rounds} interleaved rounds of {args.seconds / args.rounds:.2f} s "
-        f"after a warm-up of {args.warmup:g} s per row (BatchSim, our env rows and the random-target "
+        f"after a warm-up of {args.warmup:g} s per row (BatchSim, its replay of the env's episodes, our env rows and the random-target "
         f"rollout: at least {WARMUP_ROBOT_SECONDS:g} s of robot time, so their worlds are in the steady "
         f"fall-and-reset cycle); flat terrain; "
         f"seed {args.seed}.",
