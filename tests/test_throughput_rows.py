@@ -6,7 +6,7 @@ PettingZoo env (and of the TorchRL env) step for step, and it must notice if it 
 
 from __future__ import annotations
 
-import sys
+import importlib
 from pathlib import Path
 
 import numpy as np
@@ -57,37 +57,28 @@ def _steps_of(stepper, sim, steps: int) -> tuple[np.ndarray, np.ndarray]:
     return np.array(targets), np.array(states)
 
 
-def test_the_recorded_episodes_are_the_pettingzoo_rows_step_for_step(throughput, monkeypatch):
-    from jaeger_marl.envs import humanoid_wbc_v0
+# front-end -> (its module, the env constructor its row calls, the row, the worlds tested)
+FRONT_ENDS = {"pettingzoo": ("jaeger_marl.envs.humanoid_wbc_v0", "parallel_env", "pettingzoo_env_step", 1),
+              "torchrl": ("jaeger_marl.envs.torchrl_env", "HumanoidWbcTorchEnv", "torchrl_env_step", 4)}
 
-    setup = _setup(throughput, 1)
+
+@pytest.mark.parametrize("front_end", FRONT_ENDS)
+def test_the_recorded_episodes_are_the_env_rows_step_for_step(throughput, monkeypatch, front_end):
+    if front_end == "torchrl":
+        pytest.importorskip("torchrl")  # the [train] extra, which the test command installs
+    module, constructor, row_kind, worlds = FRONT_ENDS[front_end]
+    setup = _setup(throughput, worlds)
     episodes = throughput.record_env_episodes(setup)
     assert len(episodes.targets) == throughput.warmup_steps(setup.sim) + throughput.ENV_EPISODE_MIN_STEPS
     assert sum(r.size for r in episodes.resets) >= 3  # several episodes: random actions fall
 
-    envs = _capture(monkeypatch, humanoid_wbc_v0, "parallel_env")
-    row = throughput.pettingzoo_env_step(setup)
+    envs = _capture(monkeypatch, importlib.import_module(module), constructor)
+    row = getattr(throughput, row_kind)(setup)
     try:
         targets, _ = _steps_of(row, envs[0].task.sim, len(episodes.targets))
     finally:
         row.close()
     np.testing.assert_array_equal(targets, episodes.targets)
-
-
-def test_the_recorded_episodes_are_the_torchrl_rows_step_for_step(throughput, monkeypatch):
-    pytest.importorskip("torchrl")  # the [train] extra, which the test command installs
-    from jaeger_marl.envs import torchrl_env
-
-    setup = _setup(throughput, 4)
-    episodes = throughput.record_env_episodes(setup)
-    envs = _capture(monkeypatch, torchrl_env, "HumanoidWbcTorchEnv")
-    row = throughput.torchrl_env_step(setup)
-    try:
-        targets, _ = _steps_of(row, envs[0].task.sim, len(episodes.targets))
-    finally:
-        row.close()
-    np.testing.assert_array_equal(targets, episodes.targets)
-    assert sum(r.size for r in episodes.resets) >= 4
 
 
 def test_the_replay_reproduces_every_pass_and_goes_on_from_the_warmups_end(throughput, monkeypatch):
