@@ -399,7 +399,7 @@ def batchsim_env_episodes(setup: Setup, episodes: Optional[EnvEpisodes] = None) 
 
     def notes() -> str:
         return (f"{resets_note(sim, count)}; mean {sim_steps.mean_us():.0f} µs per BatchSim.step; "
-                f"{len(episodes.targets)} recorded steps, {count['passes']} full passes, in the recorded "
+                f"{len(episodes.targets)} recorded steps, full passes: {count['passes']}, in the recorded "
                 f"states (checked every {ENV_EPISODE_CHECK_EVERY} steps)")
 
     return Stepper(step=step, notes=notes, close=sim.close, warmup_calls=episodes.rejoin,
@@ -627,11 +627,10 @@ def header(args: argparse.Namespace, command: str) -> list[str]:
         "- ratio = policy-steps/s / physics limit of the same cell. Randomisation is off in every "
         f"row except the one marked `paper`: `Randomization()` at N={RANDOMIZED_CELL[0]}, "
         f"{RANDOMIZED_CELL[1]} threads (its limit uses the same randomised per-world models).",
-        f"- each number: the best of {args.rounds} interleaved rounds of {args.seconds / args.rounds:.2f} s "
-        f"after a warm-up of {args.warmup:g} s per row (BatchSim, its replay of the env's episodes, our env rows and the random-target "
-        f"rollout: at least {WARMUP_ROBOT_SECONDS:g} s of robot time, so their worlds are in the steady "
-        f"fall-and-reset cycle); flat terrain; "
-        f"seed {args.seed}.",
+        f"- each number: the best of {args.rounds} interleaved rounds of {args.seconds / args.rounds:g} s "
+        f"after a warm-up of {args.warmup:g} s per row (BatchSim, its replay of the env's episodes, "
+        f"our env rows and the random-target rollout: at least {WARMUP_ROBOT_SECONDS:g} s of robot "
+        f"time, so their worlds are in the steady fall-and-reset cycle); flat terrain; seed {args.seed}.",
         "- other load: cores kept busy by *other* processes during the cell (/proc/stat minus this "
         f"process). Each cell waits for other load < {args.quiet_load:g} cores (at most "
         f"{args.quiet_timeout:g} s) and is re-measured up to {args.retries} times while it was "
@@ -667,10 +666,11 @@ def front_end_verdicts(rows: list[Row]) -> list[str]:
         if same is None:
             continue
         where = f"N={r.cell.worlds}, {r.cell.threads} thread{'s' * (r.cell.threads > 1)}"
-        against = "in the same episodes" if same.kind == ENV_EPISODES else "in the BatchSim row"
+        judged = same.kind == ENV_EPISODES
+        against = "in the same episodes" if judged else "in the BatchSim row"
         ratio, other = r.rate / same.rate, (r.rate / bare.rate if bare and bare is not same else None)
         if r.kind == "TorchRL env":
-            target = (" (target >= 0.8 at N=64: " + ("met)" if ratio >= 0.8 else "NOT met)")
+            target = (f" (target >= 0.8 at N=64: {_verdict(ratio >= 0.8, judged)})"
                       if r.cell.worlds == 64 else "")
             also = "" if other is None else f"; {other:.2f} against the BatchSim row"
             out.append(f"- {r.cell.robot}: TorchRL env / BatchSim {against} at {where} = "
@@ -680,8 +680,15 @@ def front_end_verdicts(rows: list[Row]) -> list[str]:
             also = "" if other is None else f"; {1.0 / other - 1.0:.0%} over the BatchSim row's"
             out.append(f"- {r.cell.robot}: PettingZoo env at {where}: {overhead:.0%} overhead over "
                        f"BatchSim's step {against} (target <= 30%: "
-                       f"{'met' if overhead <= 0.3 else 'NOT met'}){also}")
+                       f"{_verdict(overhead <= 0.3, judged)}){also}")
     return out
+
+
+def _verdict(met: bool, judged: bool) -> str:
+    """A target's verdict, given only where the env's episodes row was the baseline."""
+    if not judged:
+        return f"not judged without the {ENV_EPISODES!r} row"
+    return "met" if met else "NOT met"
 
 
 def physics_slowdowns(rows: list[Row]) -> list[str]:
@@ -693,13 +700,15 @@ def physics_slowdowns(rows: list[Row]) -> list[str]:
     physics_of = {k.name: k.physics_of for k in ROW_KINDS}
     out = []
     for r in rows:
-        base = by_kind.get((r.cell, physics_of.get(r.kind, "BatchSim")))
+        base = (by_kind.get((r.cell, physics_of.get(r.kind, "BatchSim")))
+                or by_kind.get((r.cell, "BatchSim")))  # its own baseline was not run
         if r.kind == "BatchSim" or r.sim_step_us is None or base is None or not base.sim_step_us:
             continue
         c = r.cell
         where = f"N={c.worlds}, {c.threads} thread{'s' * (c.threads > 1)}" + (", paper" * c.randomize)
+        change = r.sim_step_us / base.sim_step_us - 1
         out.append(f"- {c.robot}, {where}: BatchSim.step in the {r.kind} row {r.sim_step_us:,.0f} µs, "
-                   f"in the {base.kind} row {base.sim_step_us:,.0f} µs ({r.sim_step_us / base.sim_step_us - 1:+.0%})")
+                   f"in the {base.kind} row {base.sim_step_us:,.0f} µs ({change:+.0%})")
     return out
 
 
