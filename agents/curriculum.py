@@ -24,13 +24,13 @@ its own transformer memory (see :mod:`.policy`), and read back by :class:`BaseKL
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from typing import Any, Callable, Mapping, Optional
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.trainers import DefaultOptimizationStepper, TrainerHookBase
 
-from ..task.config import check_amplitude_scale
+from ..task.config import TaskConfig, check_amplitude_scale
 from .config import CurriculumConfig
 from .policy import ActorCritic, memory_keys
 
@@ -47,9 +47,18 @@ def check_stages(stages: tuple[str, ...]) -> None:
         raise ValueError("curriculum stage 'init' regularises towards the base policy: it needs 'base' first")
 
 
-def check_curriculum(cfg: CurriculumConfig) -> None:
-    """Raise, naming the setting, if a curriculum config cannot run."""
+def check_curriculum(cfg: CurriculumConfig, task: Mapping[str, Any]) -> None:
+    """Raise, naming the setting, if a curriculum config cannot run on a task with the
+    overrides ``task`` (a run's ``cfg.task``)."""
     check_stages(tuple(cfg.stages))
+    if "hold_upper_default" in task:  # the curriculum sets it in every stage: training would ignore it
+        raise ValueError("task.hold_upper_default is the curriculum's knob (the upper body is held in "
+                         "its base stage and released after): leave it out of the run's config")
+    episode_length_s = TaskConfig.from_kwargs(**task).episode_length_s
+    if not 0 <= cfg.base_until_episode_s <= episode_length_s:
+        # finished episodes last at most the episode length: a longer goal would never be reached
+        raise ValueError(f"curriculum.base_until_episode_s must be in [0, task.episode_length_s = "
+                         f"{episode_length_s:g}] (0: off), got {cfg.base_until_episode_s}")
     if not (0 <= cfg.base_fraction <= 1 and 0 <= cfg.init_fraction <= 1
             and cfg.base_fraction + cfg.init_fraction <= 1):
         raise ValueError("curriculum.base_fraction and init_fraction must be in [0, 1] and sum to "

@@ -73,6 +73,9 @@ def fresh_run_dir(cfg: TrainConfig) -> Path:
     return candidate
 
 
+# What a resume restores beyond the config and the networks (MappoRun.state_dict; "cuda_rng" is
+# optional, older checkpoints lack it).
+TRAINING_STATE = ("optimizer", "trainer", "collector", "env", "hooks", "torch_rng")
 # What a diverged run says to do: a resume would replay the same updates into the same NaN.
 RESTART_LOWER = ("The last checkpoint, if one was written, is the last good state, but a resume would diverge "
                  "again at the same frame: start a new run with a lower ppo.lr or ppo.max_grad_norm")
@@ -138,7 +141,7 @@ class MappoRun:
         self.cfg = cfg
         ppo = cfg.ppo
         # Bad settings fail before the run directory is touched.
-        check_curriculum(cfg.curriculum)
+        check_curriculum(cfg.curriculum, cfg.task)
         threads = TorchThreads(cfg.run.torch_threads, cfg.run.update_threads)
         torch.manual_seed(cfg.run.seed)
         self.dir = Path(run_dir) if run_dir is not None else fresh_run_dir(cfg)
@@ -210,6 +213,11 @@ class MappoRun:
             refuse_existing_run(self.dir)
             return None
         state = ckpt.load(self.checkpoint_path)
+        missing = [key for key in TRAINING_STATE if key not in state]
+        if missing:  # a distilled student's checkpoint holds the config and the networks only
+            raise ValueError(f"{self.checkpoint_path} holds no training state to resume (no {', '.join(missing)}): "
+                             "a distilled student is a finished policy; distil again into a new --run-dir, "
+                             "or train from its teachers")
         # Settings added since the checkpoint was written take their defaults in both.
         differ = config_differences(ckpt.saved_config(state, self.checkpoint_path).to_dict(), self.cfg.to_dict())
         if differ:

@@ -318,6 +318,23 @@ def test_an_existing_run_is_never_overwritten(tmp_path):
     assert after == before
 
 
+def test_a_checkpoint_without_training_state_is_not_resumed(tmp_path):
+    """A distilled student's checkpoint holds the config and the networks only: a resume used to
+    rewrite config.json and then fail with a KeyError."""
+    cfg = tiny_config("run.total_frames=64")
+    run = MappoRun(cfg, tmp_path / "a", progress_bar=False)
+    state = run.state_dict()
+    run.close()
+    student = tmp_path / "a" / "checkpoints" / "last.pt"
+    student.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"config": state["config"], "modules": state["modules"]}, student)
+    before = {p.name: p.read_bytes() for p in (tmp_path / "a").rglob("*") if p.is_file()}
+    with pytest.raises(ValueError, match=r"last.pt holds no training state to resume \(no optimizer, "
+                                         r"trainer, collector, env, hooks, torch_rng\)"):
+        MappoRun(cfg, tmp_path / "a", progress_bar=False, resume=True)
+    assert {p.name: p.read_bytes() for p in (tmp_path / "a").rglob("*") if p.is_file()} == before
+
+
 class _CountingHook(TrainerHookBase):
     """A user's hook with state: how many batches it has seen (at post_steps, as the savers)."""
 

@@ -47,6 +47,12 @@ def test_stage_lists_are_checked():
     # read only when init begins, after the whole base budget
     (("curriculum.init_amplitude=1.5",), r"curriculum.init_amplitude: amplitude_scale must be in \[0, 1\]"),
     (("curriculum.kl_coeff=-1",), "curriculum.kl_coeff must be >= 0"),
+    # negative used to mean "off"; above the episode length it could never be reached
+    (("curriculum.base_until_episode_s=-1",), r"base_until_episode_s must be in \[0, task.episode_length_s = 20\]"),
+    (("task.episode_length_s=5", "curriculum.base_until_episode_s=6"),
+     r"base_until_episode_s must be in \[0, task.episode_length_s = 5\] \(0: off\), got 6"),
+    # the curriculum sets it in every stage, so training ignored it while evaluation held the arms
+    (("task.hold_upper_default=True",), "task.hold_upper_default is the curriculum's knob"),
 ])
 def test_bad_curriculum_settings_fail_before_the_run_directory_exists(tmp_path, settings, message):
     cfg = tiny("jaeger", *settings)
