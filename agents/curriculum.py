@@ -63,6 +63,10 @@ def check_curriculum(cfg: CurriculumConfig, task: Mapping[str, Any]) -> None:
             and cfg.base_fraction + cfg.init_fraction <= 1):
         raise ValueError("curriculum.base_fraction and init_fraction must be in [0, 1] and sum to "
                          f"at most 1, got {cfg.base_fraction} and {cfg.init_fraction}")
+    for stage in ("base", "init"):  # a stage's end is checked after each batch: it runs at least one
+        if stage in cfg.stages[:-1] and getattr(cfg, f"{stage}_fraction") == 0:
+            raise ValueError(f"curriculum.{stage}_fraction is 0 while {stage!r} is listed in curriculum.stages: "
+                             f"a listed stage runs at least one batch; leave {stage!r} out of the stages instead")
     try:  # read when init begins, after the whole base budget: checked now
         check_amplitude_scale(cfg.init_amplitude)
     except ValueError as exc:

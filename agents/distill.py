@@ -24,6 +24,8 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import LossModule
 from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
+from jaeger_marl.task import TaskConfig
+
 from . import checkpoint as ckpt
 from .config import TrainConfig, write_config
 from .hooks import FiniteGuard, MinibatchIterator, TorchThreads
@@ -44,6 +46,12 @@ def load_teacher(path: str | Path, mode: str) -> tuple[TrainConfig, dict]:
         raise ValueError(f"--{mode}: {path} is a {cfg.model.architecture!r} policy; distillation "
                          "takes dual-level teachers")
     return cfg, state["modules"]
+
+
+def _histories(cfg: TrainConfig) -> tuple[int, int]:
+    """The (upper, lower) observation history, in steps, of a run's task."""
+    task = TaskConfig.from_kwargs(mode=cfg.run.mode, **cfg.task)
+    return task.upper_history, task.lower_history
 
 
 class MixedCollector:
@@ -90,6 +98,12 @@ class DistillRun:
         robots = {cfg.run.robot for cfg, _ in loaded.values()}
         if len(robots) != 1:
             raise ValueError(f"the teachers are for different robots: {sorted(robots)}")
+        histories = {mode: _histories(cfg) for mode, (cfg, _) in loaded.items()}
+        if len(set(histories.values())) != 1:  # one student network reads both modes' observations
+            raise ValueError("the teachers observe different histories (upper, lower steps: "
+                             + ", ".join(f"{mode} {h}" for mode, h in histories.items()) + "); the student "
+                             "observes one: distil teachers trained with the same task.upper_history "
+                             "and task.lower_history")
         self.cfg = TrainConfig.from_dict(loaded["root"][0].to_dict())  # the student: the root teacher's sizes
         self.cfg.run.total_frames, self.cfg.recipe = total_frames, "distilled"
         self.cfg.mode_tasks = {mode: dict(cfg.task) for mode, (cfg, _) in loaded.items()}
@@ -113,7 +127,7 @@ class DistillRun:
             # Each mode's env is the one its teacher was trained in (task settings included),
             # with the student's memory beside the teacher's.
             mode_cfg = TrainConfig.from_dict(teacher_cfg.to_dict())
-            mode_cfg.model = self.cfg.model
+            mode_cfg.model, mode_cfg.run.device = self.cfg.model, self.cfg.run.device  # one student, one device
             env = make_env(mode_cfg, num_worlds=worlds, seed=self.cfg.run.seed,
                            companions={TEACHER: teacher_cfg.model})
             if self.student is None:

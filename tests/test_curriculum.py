@@ -51,6 +51,7 @@ def test_stage_lists_are_checked():
     (("curriculum.base_until_episode_s=-1",), r"base_until_episode_s must be in \[0, task.episode_length_s = 20\]"),
     (("task.episode_length_s=5", "curriculum.base_until_episode_s=6"),
      r"base_until_episode_s must be in \[0, task.episode_length_s = 5\] \(0: off\), got 6"),
+    (("curriculum.init_fraction=0",), "curriculum.init_fraction is 0 while 'init' is listed"),
     # the curriculum sets it in every stage, so training ignored it while evaluation held the arms
     (("task.hold_upper_default=True",), "task.hold_upper_default is the curriculum's knob"),
 ])
@@ -96,7 +97,7 @@ def test_imitation_target_is_the_reference_in_action_units():
 
 
 def test_base_stage_trains_only_the_lower_body_with_the_upper_body_held(tmp_path):
-    cfg = tiny("jaeger", "run.total_frames=256", "curriculum.base_fraction=1.0", "curriculum.init_fraction=0")
+    cfg = tiny("jaeger", "run.total_frames=256", "curriculum.stages=['base']")
     run = MappoRun(cfg, tmp_path / "run", progress_bar=False)
     task = run.env.base_env.task
     assert task.config.hold_upper_default
@@ -415,3 +416,29 @@ def test_distillation_checks_the_teachers_modes(teachers, tmp_path):
     (rsl / "policy.pt").write_bytes(b"an rsl_rl run's policy")
     with pytest.raises(FileExistsError, match=r"already holds an rsl_rl run \(policy.pt\)"):
         DistillRun(teachers, rsl, total_frames=64)
+
+
+def _retouched_teacher(path, out, *settings: tuple[str, str, object]):
+    """A copy of the checkpoint at ``path`` whose saved config has (section, key, value) set."""
+    state = torch.load(path, weights_only=False)
+    for section, key, value in settings:
+        state["config"][section][key] = value
+    torch.save(state, out)
+    return out
+
+
+def test_distillation_refuses_teachers_of_other_histories_and_takes_one_device(teachers, tmp_path):
+    from jaeger_marl.agents.distill import DistillRun
+
+    # one student network reads both modes' observations: it used to fail in its first matmul
+    longer = _retouched_teacher(teachers["pose"], tmp_path / "longer.pt", ("task", "upper_history", 5))
+    with pytest.raises(ValueError, match=r"different histories \(upper, lower steps: root \(3, 15\), "
+                                         r"pose \(5, 15\)\)"):
+        DistillRun({"root": teachers["root"], "pose": longer}, tmp_path / "s", total_frames=64)
+    assert not (tmp_path / "s").exists()
+    # a teacher trained elsewhere runs on the student's device (the root teacher's), not its own
+    elsewhere = _retouched_teacher(teachers["pose"], tmp_path / "gpu.pt", ("run", "device", "cuda"))
+    run = DistillRun({"root": teachers["root"], "pose": elsewhere}, tmp_path / "s", total_frames=64,
+                     progress_bar=False)
+    assert {env.device.type for env in run.envs.values()} == {"cpu"}
+    assert next(iter(run.collector)).shape[0] == 4
