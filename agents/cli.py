@@ -35,19 +35,31 @@ def _needs_train_extra(command: Callable[[argparse.Namespace], int]) -> Callable
     return checked
 
 
-def load_actor_critic(checkpoint_path: str | Path):
+def usable_device(device: str) -> str:
+    """``device``, or the CPU for a CUDA device this torch does not have: a policy trained on a
+    GPU is scored and exported with the same weights where there is none."""
+    import torch
+
+    return "cpu" if device.startswith("cuda") and not torch.cuda.is_available() else device
+
+
+def load_actor_critic(checkpoint_path: str | Path, device: str | None = None):
     """(config, the networks with the checkpoint's weights, each group's observation width) of
-    a MAPPO or distillation checkpoint."""
+    a MAPPO or distillation checkpoint, on ``device`` (default: the run's own, see
+    :func:`usable_device`), which the returned config's ``run.device`` names."""
     from . import checkpoint as ckpt
     from .policy import build_policy
     from .trainer import make_env
 
     state = ckpt.load(checkpoint_path)
     cfg = ckpt.saved_config(state, checkpoint_path)
+    cfg.run.device = device or usable_device(cfg.run.device)
     env = make_env(cfg, num_worlds=1)
-    policy = build_policy(env, cfg.model)
-    widths = {g: env.observation_spec[g, "observation"].shape[-1] for g in ("upper", "lower")}
-    env.close()
+    try:
+        policy = build_policy(env, cfg.model)
+        widths = {g: env.observation_spec[g, "observation"].shape[-1] for g in ("upper", "lower")}
+    finally:
+        env.close()
     for name, module in policy.modules().items():
         try:
             module.load_state_dict(state["modules"][name])
@@ -80,6 +92,7 @@ def load_policy(checkpoint_path: str | Path):
         from .config import read_config
 
         cfg = read_config(path.parent / "config.json")
+        cfg.run.device = usable_device(cfg.run.device)
         return cfg, rsl_rl_baseline.load_actor(path.parent, get_robot(cfg.run.robot), cfg.run.device)
     cfg, policy, _ = load_actor_critic(path)
     return cfg, policy.acting
@@ -89,6 +102,9 @@ def _policy_in_mode(args: argparse.Namespace):
     """``load_policy``, switched to ``--mode`` when given (a distilled student acts in both)."""
     cfg, actor = load_policy(args.checkpoint)
     if args.mode:
+        if args.mode != cfg.run.mode and args.mode not in cfg.mode_tasks:  # not a distilled student
+            print(f"note: {args.checkpoint} was trained in {cfg.run.mode} mode only; it acts in "
+                  f"{args.mode} mode on its own run's task settings", file=sys.stderr)
         cfg.in_mode(args.mode)
     return cfg, actor
 
@@ -249,7 +265,7 @@ def _export(args: argparse.Namespace) -> int:
     require_exporter()  # before the checkpoint is read: seconds saved when the extra is missing
     if _rsl_rl_run(Path(args.checkpoint)):
         raise ValueError(f"{args.checkpoint}: an rsl_rl baseline's policy; export it with rsl_rl's own exporter")
-    cfg, policy, widths = load_actor_critic(args.checkpoint)
+    cfg, policy, widths = load_actor_critic(args.checkpoint, device="cpu")  # the graph is a CPU copy
     print(f"exporting {args.checkpoint} ({cfg.run.robot}, {policy.architecture} architecture) to {args.out} ...",
           flush=True)
     # three worlds of the run's own task, for the check on the observations the policy meets
@@ -287,19 +303,22 @@ def _play(args: argparse.Namespace) -> int:
     cfg, actor = _policy_in_mode(args)
     cfg.task["episode_length_s"] = args.seconds
     env = make_env(cfg, num_worlds=1, seed=args.seed)
-    task = env.base_env.task
-    renderer = WorldRenderer(task.sim, width=args.width, height=args.height)
+    task, renderer = env.base_env.task, None
     frames = []
-    td = env.reset()
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(task.max_steps):
-            td = env.step(actor(td))
-            frames.append(renderer.render(0))
-            if task.terminated[0] or task.truncated[0]:
-                break
-            td = step_mdp(td)
-    renderer.close()
-    env.close()
+    try:
+        renderer = WorldRenderer(task.sim, width=args.width, height=args.height)
+        td = env.reset()
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            for _ in range(task.max_steps):
+                td = env.step(actor(td))
+                frames.append(renderer.render(0))
+                if task.terminated[0] or task.truncated[0]:
+                    break
+                td = step_mdp(td)
+    finally:  # also on an error or Ctrl-C: the OpenGL context and the simulator's threads
+        if renderer is not None:
+            renderer.close()
+        env.close()
     with atomic_path(out) as tmp:  # an interrupted encode leaves no truncated video
         imageio.mimsave(tmp, frames, fps=round(1.0 / task.dt), **encode)
     print(f"wrote {len(frames)} frames ({len(frames) * task.dt:.1f} s) to {out}"

@@ -8,7 +8,8 @@ E_root_lin_vel = ||v_cmd,xy - v_xy|| in the heading frame (m/s), E_root_ang_vel 
 height, roll, pitch and yaw errors and E_lower_j. A robot's episode ends when it falls, after
 ``seconds``, or in pose mode when its clip ends (pose episodes start anywhere up to a second before
 a clip's end); it is not scored afterwards, since nothing resets it. ``survival`` is the fraction of
-robots that did not fall before their episode ended; ``mean_survival_s`` their mean time up;
+robots that did not fall (a world whose physics diverged counts as fallen: the task terminates
+it) before their episode ended; ``mean_survival_s`` their mean time up;
 ``mean_return`` the shared reward summed over each robot's episode (the step it fell on
 included), averaged over robots.
 """
@@ -55,8 +56,14 @@ def frame_errors(task) -> dict[str, np.ndarray]:
 def evaluate(cfg: TrainConfig, actor: Optional[Callable[[TensorDictBase], TensorDictBase]], *,
              episodes: int, seconds: float, seed: int = 12345) -> dict[str, float]:
     """Metrics of ``actor`` (``None`` = zero actions) over ``episodes`` robots of ``seconds``."""
+    from jaeger_marl.robots import get_robot
+
     from .trainer import make_env
 
+    robot = get_robot(cfg.run.robot)
+    policy_dt = robot.sim_dt * robot.decimation
+    if not seconds > policy_dt / 2:  # the task rounds it to no step: every error would be NaN
+        raise ValueError(f"an episode of {seconds:g} s rounds to no policy step of {policy_dt:g} s")
     eval_cfg = TrainConfig.from_dict(cfg.to_dict())
     eval_cfg.task["episode_length_s"] = seconds
     if eval_cfg.task.get("clips") == "train":  # the paper's protocol: clips held out from training
@@ -67,7 +74,23 @@ def evaluate(cfg: TrainConfig, actor: Optional[Callable[[TensorDictBase], Tensor
 
 def _rollout_metrics(env, actor, episodes: int) -> dict[str, float]:
     """One deterministic episode in each of ``env``'s worlds, scored as :func:`evaluate` says;
-    closes ``env``."""
+    closes ``env``, also when the actor fails."""
+    try:
+        sums, frames, returns, fell = _score_episodes(env, actor, episodes)
+    finally:
+        env.close()
+    scored = frames > 0
+    result = {k: float((v[scored] / frames[scored]).mean()) if scored.any() else float("nan")
+              for k, v in sums.items()}
+    result["survival"] = float(1.0 - fell.mean())
+    result["mean_survival_s"] = float(frames.mean() * env.base_env.task.dt)
+    result["mean_return"] = float(returns.mean())
+    return result
+
+
+def _score_episodes(env, actor, episodes: int):
+    """Each metric's sum over the frames each world was scored, those frames, each world's return
+    and whether it fell."""
     task = env.base_env.task
     names = ROOT_METRICS if task.config.mode == "root" else POSE_METRICS
     sums = {k: np.zeros(episodes) for k in names}
@@ -94,14 +117,7 @@ def _rollout_metrics(env, actor, episodes: int) -> dict[str, float]:
             if not running.any():
                 break
             td = step_mdp(td)
-    env.close()
-    scored = frames > 0
-    result = {k: float((sums[k][scored] / frames[scored]).mean()) if scored.any() else float("nan")
-              for k in names}
-    result["survival"] = float(1.0 - fell.mean())
-    result["mean_survival_s"] = float(frames.mean() * task.dt)
-    result["mean_return"] = float(returns.mean())
-    return result
+    return sums, frames, returns, fell
 
 
 def markdown_table(rows: dict[str, dict[str, float]]) -> str:

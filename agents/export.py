@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from jaeger_marl import MissingExtra
+from jaeger_marl import ExportRefused, MissingExtra
 from jaeger_marl.atomic import atomic_path
 from jaeger_marl.robots import Robot
 from jaeger_marl.task import WbcTask
@@ -90,8 +90,8 @@ def export_onnx(step: PolicyStep, robot: Robot, upper_width: int, lower_width: i
         if task is not None and worst <= TOLERANCE:
             worst = max(worst, _largest_difference(step, exported, [rollout_windows(step, task, check_steps)]))
         if not worst <= TOLERANCE:
-            raise RuntimeError(f"the exported graph's actions differ from torch's by {worst:.2e} "
-                               f"(> {TOLERANCE:g}); {path} not written")
+            raise ExportRefused(f"the exported graph's actions differ from torch's by {worst:.2e} "
+                                f"(> {TOLERANCE:g}); {path} not written")
     return worst
 
 
@@ -123,8 +123,8 @@ def rollout_windows(step: PolicyStep, task: WbcTask, steps: int) -> list[Window]
             windows.append((upper, lower, start))
             actions, memory, valid = step(upper, lower, memory, valid)
             if not torch.isfinite(actions).all():
-                raise RuntimeError(f"the torch step's actions are not finite at step {k} of the run's "
-                                   f"own task; nothing to compare the exported graph with")
+                raise ExportRefused(f"the torch step's actions are not finite at step {k} of the run's "
+                                    f"own task; nothing to compare the exported graph with")
             task.step(actions.numpy())
     return windows
 

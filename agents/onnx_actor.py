@@ -22,6 +22,9 @@ class OnnxActor:
         if not self.policy.metadata.get("config"):
             raise ValueError(f"{path}: exported without its training configuration; export it again")
         meta = self.policy.metadata
+        missing = [key for key in ("upper_idx", "lower_idx") if key not in meta]  # OnnxPolicy needs neither
+        if missing:
+            raise ValueError(f"{path}: its metadata lacks {missing} (each group's joints); export it again")
         self.groups = {"upper": torch.as_tensor(meta["upper_idx"]), "lower": torch.as_tensor(meta["lower_idx"])}
 
     @property

@@ -23,6 +23,11 @@ class TrainingDiverged(RuntimeError):
     (the command line reports it in one line)."""
 
 
+class ExportRefused(RuntimeError):
+    """An exported graph did not act as the torch policy does, or the policy gave nothing to
+    compare it with; nothing was written (the command line reports it in one line)."""
+
+
 def parallel_env(*args, **kwargs):
     """Shortcut for :func:`jaeger_marl.envs.humanoid_wbc_v0.parallel_env`."""
     from .envs import humanoid_wbc_v0

@@ -7,7 +7,7 @@ import os
 import sys
 import time
 
-from . import MissingExtra, RenderingUnavailable, TrainingDiverged
+from . import ExportRefused, MissingExtra, RenderingUnavailable, TrainingDiverged
 from .cli_args import positive_float, positive_int
 
 
@@ -81,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     _headless_rendering_default()
     try:
         return args.func(args)
-    except (ValueError, OSError, MissingExtra, RenderingUnavailable, TrainingDiverged) as exc:  # OSError: files
+    except (ValueError, OSError, MissingExtra, RenderingUnavailable, TrainingDiverged,
+            ExportRefused) as exc:  # OSError: files
         print(f"jaeger-marl: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # what was saved is whole: every file is written atomically

@@ -746,6 +746,7 @@ def test_cli_train_eval_play_export(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(trainer, "make_env", lambda cfg, **kw: modes.append(cfg.run.mode) or make_env_(cfg, **kw))
     assert main(["play", ckpt, "--video", str(video), "--seconds", "0.1", "--width", "64", "--height",
                  "48", "--mode", "pose"]) == 0 and modes[-1] == "pose"
+    assert "trained in root mode only; it acts in pose mode on its own run's task" in capsys.readouterr().err
     monkeypatch.setattr(trainer, "make_env", make_env_)
     assert main(["play", ckpt, "--video", str(tmp_path / "odd.mp4"), "--width", "161"]) == 2
     assert "even sides" in capsys.readouterr().err and not (tmp_path / "odd.mp4").exists()
@@ -774,7 +775,24 @@ def test_cli_train_eval_play_export(tmp_path, capsys, monkeypatch):
         assert main(["eval", source, "--episodes", "2", "--seconds", "0.4", "--json", str(tmp_path / out)]) == 0
     rows = {out: json.loads((tmp_path / out).read_text())["trained"] for out in ("ckpt.json", "onnx.json")}
     assert rows["onnx.json"] == pytest.approx(rows["ckpt.json"], rel=1e-4)
+    assert main(["eval", ckpt, "--seconds", "0.01"]) == 2  # rounds to no step: every error was NaN
+    assert "an episode of 0.01 s rounds to no policy step of 0.02 s" in capsys.readouterr().err
+    # a run trained on a GPU is scored and exported on a machine without one
+    saved = torch.load(ckpt, weights_only=False)
+    saved["config"]["run"]["device"] = "cuda"
+    torch.save(saved, tmp_path / "gpu.pt")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert main(["eval", str(tmp_path / "gpu.pt"), "--episodes", "2", "--seconds", "0.4",
+                 "--json", str(tmp_path / "gpu.json")]) == 0
+    assert json.loads((tmp_path / "gpu.json").read_text())["trained"] == pytest.approx(rows["ckpt.json"], rel=1e-4)
+    assert main(["export", str(tmp_path / "gpu.pt"), "--out", str(tmp_path / "gpu.onnx")]) == 0
+    assert OnnxPolicy(tmp_path / "gpu.onnx").metadata["config"]["run"]["device"] == "cpu"
     from jaeger_marl.agents import export
+
+    monkeypatch.setattr(export, "TOLERANCE", -1.0)  # no graph matches: the refusal is one line
+    assert main(["export", ckpt, "--out", str(tmp_path / "stray.onnx")]) == 2
+    assert "actions differ from torch's" in capsys.readouterr().err and not (tmp_path / "stray.onnx").exists()
+    monkeypatch.undo()
 
     real = export.importlib.util.find_spec  # as without [deploy]: no onnx packages
     monkeypatch.setattr(export.importlib.util, "find_spec",
@@ -807,3 +825,19 @@ def test_a_new_run_in_a_killed_runs_directory_starts_its_logs_afresh(tmp_path):
     run.close()
     rows = (run_dir / "metrics.csv").read_text().splitlines()
     assert rows[0] == "frames,metric,value" and not any("stale" in r for r in rows) and len(rows) > 1
+
+
+def test_evaluation_closes_its_env_when_the_actor_fails(monkeypatch):
+    from jaeger_marl.agents import evaluate, trainer
+
+    built, make_env = [], trainer.make_env
+    monkeypatch.setattr(trainer, "make_env", lambda cfg, **kw: built.append(make_env(cfg, **kw)) or built[-1])
+
+    def broken(td):
+        raise RuntimeError("a broken policy")
+
+    with pytest.raises(RuntimeError, match="a broken policy"):
+        evaluate.evaluate(tiny_config(), broken, episodes=2, seconds=0.1)
+    assert built[0].is_closed
+    with pytest.raises(RuntimeError, match="closed simulator"):  # its threads stopped too
+        built[0].base_env.task.sim.check_open()

@@ -4,6 +4,7 @@ and bad input is named."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -264,6 +265,12 @@ def test_bad_input_and_foreign_files_are_named(dual, tmp_path):
         OnnxPolicy(path, threads=0)
     with pytest.raises(ValueError, match="exported without its training configuration"):
         OnnxActor(path)
+    meta = dict(onnx_policy.metadata, config={"run": {"robot": "h1"}})  # edited: no upper joints
+    del meta["upper_idx"]
+    onnx.helper.set_model_props(ours, {"jaeger_marl": json.dumps(meta)})
+    onnx.save(ours, tmp_path / "edited.onnx")
+    with pytest.raises(ValueError, match=r"edited\.onnx: its metadata lacks \['upper_idx'\]"):
+        OnnxActor(tmp_path / "edited.onnx")
 
 
 def test_the_runtime_needs_neither_torch_nor_the_training_side(dual):
