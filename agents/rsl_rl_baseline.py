@@ -9,9 +9,10 @@ critic the same privileged ``state``. PPO is set up as the MAPPO recipes' is: th
 hyperparameters (``cfg.ppo``, a fixed learning rate), rewards divided by the running std of the
 return (:class:`~.hooks.ReturnScale`, here as they arrive), an unclipped value loss and advantages
 normalised per minibatch; the same number of frames (whole batches, as TorchRL's collector
-counts them). So a comparison at equal frames isolates the controller: one MLP for the whole body
-against JAEGER's two agents. rsl_rl's own logs therefore show scaled rewards. Needs
-``pip install rsl-rl-lib``.
+counts them). rsl_rl's own logs therefore show scaled rewards. A comparison at equal frames pits
+one MLP for the whole body against JAEGER's two agents, but rsl_rl's PPO also differs in its
+gradient clipping (actor and critic each), its networks' initialisation, its time-out bootstrap
+and the missing curriculum (docs/training.md lists them). Needs ``pip install rsl-rl-lib``.
 """
 
 from __future__ import annotations
