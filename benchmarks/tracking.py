@@ -37,7 +37,7 @@ from jaeger_marl.cli_args import positive_float, positive_int
 from provenance import git_revision, machine
 
 OUT = Path(__file__).with_name("results") / "tracking"
-RECIPES = ("jaeger", "jaeger-no-init", "jaeger-single", "rsl_rl")
+RECIPES = ("jaeger", "jaeger-no-init", "jaeger-single", "rl", "rsl_rl")
 # Preset and per-cell frame budget; the paper trains far longer on 4096 GPU worlds.
 BUDGETS = {"budget": ("cpu", 100_000), "long": ("cpu", 400_000), "paper": ("paper", 2_000_000_000)}
 
