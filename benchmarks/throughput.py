@@ -661,8 +661,7 @@ def front_end_verdicts(rows: list[Row]) -> list[str]:
     for r in rows:
         if r.kind not in ("TorchRL env", "PettingZoo env") or r.cell.randomize:
             continue
-        bare = by_kind.get((r.cell, "BatchSim"))
-        same = by_kind.get((r.cell, ENV_EPISODES), bare)
+        bare, same = by_kind.get((r.cell, "BatchSim")), baseline_row(r, by_kind)
         if same is None:
             continue
         where = f"N={r.cell.worlds}, {r.cell.threads} thread{'s' * (r.cell.threads > 1)}"
@@ -684,6 +683,13 @@ def front_end_verdicts(rows: list[Row]) -> list[str]:
     return out
 
 
+def baseline_row(row: Row, by_kind: dict) -> Optional[Row]:
+    """The measured row that runs ``row``'s physics alone in its cell (``RowKind.physics_of``),
+    or the BatchSim row where that one was not run; ``by_kind``: (cell, kind) -> row."""
+    physics_of = next((k.physics_of for k in ROW_KINDS if k.name == row.kind), "BatchSim")
+    return by_kind.get((row.cell, physics_of)) or by_kind.get((row.cell, "BatchSim"))
+
+
 def _verdict(met: bool, judged: bool) -> str:
     """A target's verdict, given only where the env's episodes row was the baseline."""
     if not judged:
@@ -697,11 +703,9 @@ def physics_slowdowns(rows: list[Row]) -> list[str]:
     overhead that is the host's (work between steps evicts the physics from the caches), for the
     env's episodes row the price of the env's episodes over the BatchSim row's."""
     by_kind = {(r.cell, r.kind): r for r in rows}
-    physics_of = {k.name: k.physics_of for k in ROW_KINDS}
     out = []
     for r in rows:
-        base = (by_kind.get((r.cell, physics_of.get(r.kind, "BatchSim")))
-                or by_kind.get((r.cell, "BatchSim")))  # its own baseline was not run
+        base = baseline_row(r, by_kind)
         if r.kind == "BatchSim" or r.sim_step_us is None or base is None or not base.sim_step_us:
             continue
         c = r.cell
