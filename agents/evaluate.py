@@ -56,14 +56,8 @@ def frame_errors(task) -> dict[str, np.ndarray]:
 def evaluate(cfg: TrainConfig, actor: Optional[Callable[[TensorDictBase], TensorDictBase]], *,
              episodes: int, seconds: float, seed: int = 12345) -> dict[str, float]:
     """Metrics of ``actor`` (``None`` = zero actions) over ``episodes`` robots of ``seconds``."""
-    from jaeger_marl.robots import get_robot
-
     from .trainer import make_env
 
-    robot = get_robot(cfg.run.robot)
-    policy_dt = robot.sim_dt * robot.decimation
-    if not seconds > policy_dt / 2:  # the task rounds it to no step: every error would be NaN
-        raise ValueError(f"an episode of {seconds:g} s rounds to no policy step of {policy_dt:g} s")
     eval_cfg = TrainConfig.from_dict(cfg.to_dict())
     eval_cfg.task["episode_length_s"] = seconds
     if eval_cfg.task.get("clips") == "train":  # the paper's protocol: clips held out from training

@@ -552,6 +552,14 @@ def test_truncation_at_episode_length(tasks):
     assert not task.truncated.any() and task.steps.tolist() == [0, 0]
 
 
+def test_an_episode_shorter_than_half_a_policy_step_is_refused(tasks):
+    """It rounds to no step, so every step would truncate (and an evaluation would score none)."""
+    assert tasks(episode_length_s=0.011).max_steps == 1  # rounds up to one 0.02 s step
+    with pytest.raises(ValueError, match=r"episode_length_s: an episode of 0.01 s rounds to no policy "
+                                         r"step of 0.02 s"):
+        WbcTask("h1", 1, TaskConfig(episode_length_s=0.01))
+
+
 @pytest.mark.parametrize("duration", [0.2, 0.3, 0.5])
 def test_pose_mode_truncates_at_clip_end(tasks, duration):
     """Clips shorter than a second start at their first frame, so the episode ends after exactly

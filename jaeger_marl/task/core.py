@@ -71,6 +71,9 @@ class WbcTask:
         self.robot = get_robot(robot) if isinstance(robot, str) else robot
         self.config = cfg = config or TaskConfig()
         self.num_worlds = n = int(num_worlds)
+        if round(cfg.episode_length_s / self.robot.policy_dt) < 1:  # every step would truncate
+            raise ValueError(f"episode_length_s: an episode of {cfg.episode_length_s:g} s rounds to no "
+                             f"policy step of {self.robot.policy_dt:g} s")
         self.sim = BatchSim(self.robot, n, nthread=cfg.nthread, randomization=cfg.randomization,
                             terrain=cfg.terrain, terrain_seed=cfg.terrain_seed)
         self.seed(seed)  # as a front-end's reset(seed=...) or set_seed(...) would: the same streams
